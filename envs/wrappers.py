@@ -1,0 +1,150 @@
+"""Training wrappers: episode bookkeeping, vmap, and auto-reset that keeps the final obs.
+
+Apply them in this order (what `wrap_for_training` does):
+`AutoReset(Vmap(Episode(env)))`. Episode counts steps per env and truncates at the
+episode length; Vmap batches `[N]`; AutoReset resets finished envs with a fresh
+random layout and keeps what the caller needs from the finished episode in `info`:
+
+- `info["final_obs"]`: `[N, obs_dim]` the observation the step produced (the terminal
+  observation where `done`, equal to `obs` elsewhere), for bootstrapping truncations.
+- `info["final_return"]`, `info["final_cost"]`, `info["final_length"]`: `[N]` sums of
+  the finished episode, valid where `done` (0 elsewhere).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+
+from envs.types import State
+
+
+class Wrapper:
+  """Forwards every attribute to the wrapped env."""
+
+  def __init__(self, env: Any):
+    self.env = env
+
+  def __getattr__(self, name: str) -> Any:
+    return getattr(self.env, name)
+
+  @property
+  def unwrapped(self) -> Any:
+    return getattr(self.env, "unwrapped", self.env)
+
+
+class EpisodeWrapper(Wrapper):
+  """Counts steps, truncates at `episode_length` and keeps episode sums of reward and cost.
+
+  Adds `info["steps"]` (int32), `info["episode_return"]` and `info["episode_cost"]`
+  (float32 running sums including the current step). Truncation is set only when the
+  episode was not already terminated by the env.
+  """
+
+  def __init__(self, env: Any, episode_length: int):
+    super().__init__(env)
+    if episode_length <= 0:
+      raise ValueError(f"episode_length must be positive, got {episode_length}")
+    self.episode_length = int(episode_length)
+
+  def _init_info(self, state: State) -> State:
+    info = dict(state.info)
+    info["steps"] = jnp.zeros((), jnp.int32)
+    info["episode_return"] = jnp.zeros((), jnp.float32)
+    info["episode_cost"] = jnp.zeros((), jnp.float32)
+    return state.replace(info=info)
+
+  def reset(self, key: jax.Array) -> State:
+    return self._init_info(self.env.reset(key))
+
+  def reset_to(self, key: jax.Array, layout: Any) -> State:
+    return self._init_info(self.env.reset_to(key, layout))
+
+  def step(self, state: State, action: jax.Array) -> State:
+    nstate = self.env.step(state, action)
+    info = dict(nstate.info)
+    steps = state.info["steps"] + 1
+    info["steps"] = steps
+    info["episode_return"] = state.info["episode_return"] + nstate.reward
+    info["episode_cost"] = state.info["episode_cost"] + nstate.cost
+    truncated = (nstate.truncated | (steps >= self.episode_length)) & ~nstate.terminated
+    return nstate.replace(truncated=truncated, info=info)
+
+
+class VmapWrapper(Wrapper):
+  """Batches `reset(keys [N, 2])` and `step(state [N], action [N, A])`."""
+
+  def reset(self, key: jax.Array) -> State:
+    return jax.vmap(self.env.reset)(key)
+
+  def reset_to(self, key: jax.Array, layout: Any) -> State:
+    return jax.vmap(self.env.reset_to)(key, layout)
+
+  def step(self, state: State, action: jax.Array) -> State:
+    return jax.vmap(self.env.step)(state, action)
+
+
+def _select(done: jax.Array, new: Any, old: Any) -> Any:
+  """Leaf-wise `where(done, new, old)` with `done: [N]` broadcast over trailing dims."""
+
+  def pick(n, o):
+    d = jnp.reshape(done, done.shape + (1,) * (n.ndim - done.ndim))
+    return jnp.where(d, n, o)
+
+  return jax.tree.map(pick, new, old)
+
+
+class AutoResetWrapper(Wrapper):
+  """Resets finished envs (of a batched env) to a fresh random layout.
+
+  The reset runs under one `lax.cond` on `any(done)`: episodes mostly end together at
+  the time limit, so the layout sampler is paid about once per episode, not every step.
+  Each env draws its reset key from its own `info["rng"]`, so results do not depend on
+  which other envs finished.
+  """
+
+  def _add_final(self, state: State) -> State:
+    info = dict(state.info)
+    zeros = jnp.zeros_like(state.reward)
+    info["final_obs"] = state.obs
+    info["final_return"] = zeros
+    info["final_cost"] = zeros
+    info["final_length"] = jnp.zeros_like(state.info["steps"])
+    return state.replace(info=info)
+
+  def reset(self, key: jax.Array) -> State:
+    return self._add_final(self.env.reset(key))
+
+  def reset_to(self, key: jax.Array, layout: Any) -> State:
+    return self._add_final(self.env.reset_to(key, layout))
+
+  def step(self, state: State, action: jax.Array) -> State:
+    nstate = self.env.step(state, action)
+    done = nstate.terminated | nstate.truncated
+    info = dict(nstate.info)
+    info["final_obs"] = nstate.obs
+    info["final_return"] = jnp.where(done, nstate.info["episode_return"], 0.0)
+    info["final_cost"] = jnp.where(done, nstate.info["episode_cost"], 0.0)
+    info["final_length"] = jnp.where(done, nstate.info["steps"], 0)
+    nstate = nstate.replace(info=info)
+
+    def do_reset(s: State) -> State:
+      keys = jax.vmap(lambda k: jax.random.split(k)[1])(s.info["rng"])
+      fresh = self.env.reset(keys)
+      # Physics, obs and task bookkeeping come from the fresh episode; the step's
+      # reward/cost/flags and the final-episode summaries stay with the caller.
+      keep = ("final_obs", "final_return", "final_cost", "final_length")
+      finfo = {k: (s.info[k] if k in keep else v) for k, v in fresh.info.items()}
+      merged = fresh.replace(reward=s.reward, cost=s.cost, terminated=s.terminated,
+                             truncated=s.truncated, metrics=s.metrics, info=finfo)
+      return _select(done, merged, s)
+
+    return jax.lax.cond(jnp.any(done), do_reset, lambda s: s, nstate)
+
+
+def wrap_for_training(env: Any, episode_length: int | None = None) -> AutoResetWrapper:
+  """`AutoReset(Vmap(Episode(env)))`; `episode_length` defaults to the env's own."""
+  length = episode_length if episode_length is not None else env.episode_length
+  return AutoResetWrapper(VmapWrapper(EpisodeWrapper(env, length)))
