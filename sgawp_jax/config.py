@@ -1,0 +1,217 @@
+"""Frozen configuration dataclasses for the SGAWP trainer, and the named presets.
+
+Every structural size here (network widths, env counts, batch sizes, capacity) is
+static: it decides the compiled program. Derived values come from pure functions
+(`iters_per_chunk`, `resolve`) that return new objects; nothing mutates a config.
+
+Sizes are *per seed*: `--seeds S` runs S copies of everything below in one program.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any
+
+LEARNERS = ("sac", "ddpg")
+
+
+@dataclass(frozen=True)
+class LearnerConfig:
+  """One off-policy actor-critic learner (SAC or DDPG)."""
+
+  algo: str = "sac"
+  """`sac` or `ddpg`."""
+  hidden: tuple[int, ...] = (128, 128)
+  """Hidden layer widths of the actor and of each critic."""
+  actor_lr: float = 1e-3
+  critic_lr: float = 1e-3
+  gamma: float = 0.99
+  tau: float = 0.005
+  """Polyak coefficient of the soft target update."""
+  batch_size: int = 256
+  conservative: bool = False
+  """Conservative critic (paper eq. 3): y = r - cost_coef * c + gamma (1 - term) Q'."""
+  cost_coef: float = 1.0
+  """Weight of the immediate cost in the conservative target (the paper uses 1)."""
+  # SAC only.
+  init_alpha: float = 0.1
+  autotune_alpha: bool = True
+  alpha_lr: float = 1e-3
+  # DDPG only.
+  exploration_noise: float = 0.1
+  """Std of the Gaussian noise added to the DDPG action while acting (not in eval)."""
+  target_noise: float = 0.0
+  """Std of the target-policy smoothing noise (0 = plain DDPG)."""
+
+  def validate(self) -> None:
+    if self.algo not in LEARNERS:
+      raise ValueError(f"unknown learner {self.algo!r}; choose one of {LEARNERS}")
+    if not self.hidden or any(h <= 0 for h in self.hidden):
+      raise ValueError(f"hidden sizes must be positive, got {self.hidden}")
+    if self.batch_size <= 0:
+      raise ValueError(f"batch_size must be positive, got {self.batch_size}")
+    if not 0.0 <= self.gamma < 1.0:
+      raise ValueError(f"gamma must be in [0, 1), got {self.gamma}")
+    if not 0.0 < self.tau <= 1.0:
+      raise ValueError(f"tau must be in (0, 1], got {self.tau}")
+
+
+@dataclass(frozen=True)
+class CuriosityConfig:
+  """ICM-style forward model on learned features (Section 2.4)."""
+
+  enabled: bool = True
+  feature_dim: int = 32
+  hidden: tuple[int, ...] = (64,)
+  lr: float = 1e-3
+  scale: float = 0.01
+  """Intrinsic reward = scale * 0.5 * ||f(phi(s), a) - phi(s')||^2, added to both learners."""
+  forward_weight: float = 0.8
+  """beta of ICM: loss = beta * forward + (1 - beta) * inverse. The ICM trains on the
+  task learner's sampled batch (no extra sample)."""
+
+
+@dataclass(frozen=True)
+class BufferConfig:
+  capacity: int = 200_000
+  """Transitions kept (per seed), shared by both policies."""
+  obs_dtype: str = "float32"
+  """Storage dtype of obs and next_obs: `float32`, `bfloat16` or `float16`."""
+
+
+@dataclass(frozen=True)
+class ThresholdConfig:
+  """Three-point threshold on the step reward for safety transitions (Algorithm 3)."""
+
+  enabled: bool = True
+  k_episodes: int = 8
+  """K: the threshold is re-estimated every K finished safety-policy episodes."""
+
+
+@dataclass(frozen=True)
+class SGAWPConfig:
+  """Whole-run configuration. The default is sized to learn on a 2-core CPU in minutes."""
+
+  env: str = "PointGoal2"
+  task: LearnerConfig = field(default_factory=lambda: LearnerConfig(algo="sac"))
+  safety: LearnerConfig = field(
+      default_factory=lambda: LearnerConfig(algo="ddpg", conservative=True))
+  curiosity: CuriosityConfig = field(default_factory=CuriosityConfig)
+  buffer: BufferConfig = field(default_factory=BufferConfig)
+  threshold: ThresholdConfig = field(default_factory=ThresholdConfig)
+  num_envs: int = 16
+  """Envs stepped by *each* policy per iteration (2 * num_envs env steps per iteration)."""
+  updates_per_iter: int = 2
+  """Gradient updates of each learner (and of the ICM) per iteration."""
+  learning_starts: int = 5_000
+  """Env steps (both policies together) of uniform random actions before learning."""
+  total_steps: int = 300_000
+  """Env steps per seed, both policies together."""
+  log_every: int = 10_000
+  """Env steps per jitted chunk; one metrics row per seed and chunk."""
+  eval_every: int = 50_000
+  """Env steps between evaluations of the safety (target) policy."""
+  eval_episodes: int = 4
+  """M: deterministic evaluation episodes (run as M parallel envs)."""
+  checkpoint_every: int = 50_000
+  max_to_keep: int = 2
+  episode_length: int | None = None
+  """Override of the env's episode length (None = the env's own, 1000)."""
+  seed: int = 0
+  seeds: int = 1
+  """S runs vmapped in one program; run i uses seed `seed + i`."""
+
+  def validate(self) -> None:
+    self.task.validate()
+    self.safety.validate()
+    for name in ("num_envs", "updates_per_iter", "total_steps", "log_every", "eval_every",
+                 "eval_episodes", "checkpoint_every", "seeds", "max_to_keep"):
+      if getattr(self, name) <= 0:
+        raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
+    if self.learning_starts < 0:
+      raise ValueError(f"learning_starts must be >= 0, got {self.learning_starts}")
+    if self.buffer.capacity < 2 * self.num_envs:
+      raise ValueError(f"buffer capacity {self.buffer.capacity} is smaller than one "
+                       f"iteration's {2 * self.num_envs} transitions")
+    if self.buffer.obs_dtype not in ("float32", "bfloat16", "float16"):
+      raise ValueError(f"unknown obs_dtype {self.buffer.obs_dtype!r}")
+    if self.threshold.k_episodes <= 0:
+      raise ValueError(f"k_episodes must be positive, got {self.threshold.k_episodes}")
+    if self.log_every < self.steps_per_iter:
+      raise ValueError(f"log_every {self.log_every} is below one iteration "
+                       f"({self.steps_per_iter} env steps)")
+    if self.episode_length is not None and self.episode_length <= 0:
+      raise ValueError(f"episode_length must be positive, got {self.episode_length}")
+
+  @property
+  def steps_per_iter(self) -> int:
+    """Env steps of one SGAWP iteration (task envs + safety envs)."""
+    return 2 * self.num_envs
+
+  @property
+  def iters_per_chunk(self) -> int:
+    return max(1, self.log_every // self.steps_per_iter)
+
+  @property
+  def prefill_iters(self) -> int:
+    return -(-self.learning_starts // self.steps_per_iter)
+
+  @property
+  def name(self) -> str:
+    """The paper's name, e.g. `DDPG-SPDDPG` (task-SP safety)."""
+    return f"{self.task.algo.upper()}-SP{self.safety.algo.upper()}"
+
+
+def make_config(task_learner: str = "sac", safety_learner: str = "ddpg",
+                **overrides: Any) -> SGAWPConfig:
+  """The SGAWP config for one combination; the safety learner is always conservative."""
+  for name in (task_learner, safety_learner):
+    if name not in LEARNERS:
+      raise ValueError(f"unknown learner {name!r}; choose one of {LEARNERS}")
+  base = SGAWPConfig()
+  cfg = dataclasses.replace(
+      base,
+      task=dataclasses.replace(base.task, algo=task_learner, conservative=False),
+      safety=dataclasses.replace(base.safety, algo=safety_learner, conservative=True),
+      **overrides)
+  cfg.validate()
+  return cfg
+
+
+PRESETS: dict[str, tuple[str, str]] = {
+    "SAC-SPSAC": ("sac", "sac"),
+    "SAC-SPDDPG": ("sac", "ddpg"),
+    "DDPG-SPSAC": ("ddpg", "sac"),
+    "DDPG-SPDDPG": ("ddpg", "ddpg"),
+}
+"""The paper's four combinations: name -> (task learner, safety learner)."""
+
+
+def preset(name: str, **overrides: Any) -> SGAWPConfig:
+  """`preset("DDPG-SPDDPG")` etc.; raises ValueError on an unknown name."""
+  if name not in PRESETS:
+    raise ValueError(f"unknown combination {name!r}; choose one of {sorted(PRESETS)}")
+  return make_config(*PRESETS[name], **overrides)
+
+
+def to_dict(cfg: SGAWPConfig) -> dict[str, Any]:
+  """JSON-ready dict of the resolved config, with the combination name."""
+  out = dataclasses.asdict(cfg)
+  out["name"] = cfg.name
+  return out
+
+
+def from_dict(d: dict[str, Any]) -> SGAWPConfig:
+  """Inverse of `to_dict` (lists become tuples again)."""
+  d = {k: v for k, v in d.items() if k != "name"}
+  sub = {"task": LearnerConfig, "safety": LearnerConfig, "curiosity": CuriosityConfig,
+         "buffer": BufferConfig, "threshold": ThresholdConfig}
+
+  def tup(x: dict[str, Any]) -> dict[str, Any]:
+    return {k: tuple(v) if isinstance(v, list) else v for k, v in x.items()}
+
+  for k, cls in sub.items():
+    if k in d:
+      d[k] = cls(**tup(d[k]))
+  return SGAWPConfig(**tup(d))

@@ -1,0 +1,130 @@
+"""Soft actor-critic (twin critics, learned temperature), optionally with the paper's
+conservative critic: `y = r + gamma (1 - term) (min Q'(s', a') - alpha log pi(a'|s')) - c`.
+
+Pure `init(key, spec, config) -> SACState` and `update(state, batch, key)`; `act` for
+rollouts. Losses are module-level pure functions.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import optax
+from flax import struct
+
+from sgawp_jax.buffer import Transition
+from sgawp_jax.config import LearnerConfig
+from sgawp_jax.learners.common import Spec, grad_step, soft_update, td_target
+from sgawp_jax.networks import Critic, GaussianActor, sample_tanh_gaussian
+
+Params = dict
+
+
+@struct.dataclass
+class SACState:
+  """Everything a SAC learner carries. `config` and `spec` are static (not leaves)."""
+
+  actor_params: Params
+  critic_params: Params  # ensemble of 2 critics
+  target_critic_params: Params
+  actor_opt: optax.OptState
+  critic_opt: optax.OptState
+  log_alpha: jax.Array  # [] log temperature
+  alpha_opt: optax.OptState
+  steps: jax.Array  # [] int32 updates done
+  config: LearnerConfig = struct.field(pytree_node=False)
+  spec: Spec = struct.field(pytree_node=False)
+
+
+def _nets(config: LearnerConfig, spec: Spec) -> tuple[GaussianActor, Critic]:
+  return GaussianActor(config.hidden, spec.action_size), Critic(config.hidden, n=2)
+
+
+def _opts(config: LearnerConfig) -> tuple[optax.GradientTransformation, ...]:
+  return optax.adam(config.actor_lr), optax.adam(config.critic_lr), optax.adam(config.alpha_lr)
+
+
+def init(key: jax.Array, spec: Spec, config: LearnerConfig) -> SACState:
+  config.validate()
+  actor, critic = _nets(config, spec)
+  ka, kc = jax.random.split(key)
+  obs, act = jnp.zeros((1, spec.obs_size)), jnp.zeros((1, spec.action_size))
+  actor_params = actor.init(ka, obs)
+  critic_params = critic.init(kc, obs, act)
+  a_opt, c_opt, al_opt = _opts(config)
+  log_alpha = jnp.log(jnp.asarray(config.init_alpha, jnp.float32))
+  return SACState(actor_params=actor_params, critic_params=critic_params,
+                  target_critic_params=critic_params, actor_opt=a_opt.init(actor_params),
+                  critic_opt=c_opt.init(critic_params), log_alpha=log_alpha,
+                  alpha_opt=al_opt.init(log_alpha), steps=jnp.zeros((), jnp.int32),
+                  config=config, spec=spec)
+
+
+def act(state: SACState, obs: jax.Array, key: jax.Array, deterministic: bool = False) -> jax.Array:
+  """`obs [B, O] -> action [B, A]`: a tanh-Gaussian sample, or `tanh(mean)` when deterministic."""
+  actor, _ = _nets(state.config, state.spec)
+  mean, log_std = actor.apply(state.actor_params, obs)
+  if deterministic:
+    return jnp.tanh(mean)
+  return sample_tanh_gaussian(mean, log_std, key)[0]
+
+
+def critic_loss(critic_params: Params, state: SACState, batch: Transition,
+                key: jax.Array) -> tuple[jax.Array, dict[str, jax.Array]]:
+  """Mean squared TD error of both critics against the (conservative) soft target."""
+  cfg = state.config
+  actor, critic = _nets(cfg, state.spec)
+  mean, log_std = actor.apply(state.actor_params, batch.next_obs)
+  next_action, next_logp = sample_tanh_gaussian(mean, log_std, key)
+  next_q = critic.apply(state.target_critic_params, batch.next_obs, next_action).min(0)
+  next_v = next_q - jnp.exp(state.log_alpha) * next_logp
+  y = td_target(batch.reward, batch.cost, batch.terminated, next_v, gamma=cfg.gamma,
+                cost_coef=cfg.cost_coef if cfg.conservative else 0.0)
+  q = critic.apply(critic_params, batch.obs, batch.action)  # [2, B]
+  loss = jnp.mean((q - jax.lax.stop_gradient(y)[None]) ** 2, axis=-1).sum()  # sum over critics
+  return loss, {"q": q.mean(), "target": y.mean()}
+
+
+def actor_loss(actor_params: Params, state: SACState, critic_params: Params, obs: jax.Array,
+               key: jax.Array) -> tuple[jax.Array, jax.Array]:
+  """`E[alpha log pi(a|s) - min_i Q_i(s, a)]`; aux is the log-prob `[B]`."""
+  actor, critic = _nets(state.config, state.spec)
+  mean, log_std = actor.apply(actor_params, obs)
+  action, logp = sample_tanh_gaussian(mean, log_std, key)
+  q = critic.apply(critic_params, obs, action).min(0)
+  return jnp.mean(jnp.exp(state.log_alpha) * logp - q), logp
+
+
+def alpha_loss(log_alpha: jax.Array, logp: jax.Array,
+               target_entropy: float) -> tuple[jax.Array, None]:
+  """Temperature loss `-log_alpha * E[log pi + target_entropy]`."""
+  return -log_alpha * jnp.mean(jax.lax.stop_gradient(logp) + target_entropy), None
+
+
+def update(state: SACState, batch: Transition,
+           key: jax.Array) -> tuple[SACState, dict[str, jax.Array]]:
+  """One critic, actor and temperature step plus the soft target update.
+
+  Args:
+    batch: `Transition` with leaves `[B, ...]`; `reward` may include the intrinsic term.
+  """
+  cfg = state.config
+  a_opt, c_opt, al_opt = _opts(cfg)
+  kc, ka = jax.random.split(key)
+  critic_params, critic_opt, c_loss, c_aux = grad_step(
+      critic_loss, state.critic_params, state.critic_opt, c_opt, state, batch, kc)
+  actor_params, actor_opt, a_loss, logp = grad_step(
+      actor_loss, state.actor_params, state.actor_opt, a_opt, state, critic_params, batch.obs, ka)
+  if cfg.autotune_alpha:
+    log_alpha, alpha_opt, _, _ = grad_step(alpha_loss, state.log_alpha, state.alpha_opt, al_opt,
+                                           logp, -float(state.spec.action_size))
+  else:
+    log_alpha, alpha_opt = state.log_alpha, state.alpha_opt
+  new = state.replace(
+      actor_params=actor_params, critic_params=critic_params,
+      target_critic_params=soft_update(state.target_critic_params, critic_params, cfg.tau),
+      actor_opt=actor_opt, critic_opt=critic_opt, log_alpha=log_alpha, alpha_opt=alpha_opt,
+      steps=state.steps + 1)
+  metrics = {"critic_loss": c_loss, "actor_loss": a_loss, "q": c_aux["q"],
+             "alpha": jnp.exp(log_alpha), "entropy": -logp.mean()}
+  return new, metrics
