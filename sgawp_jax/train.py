@@ -10,6 +10,7 @@ so `resume=True` from any checkpoint reproduces the uninterrupted run.
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import math
 import os
@@ -51,9 +52,7 @@ class Trainer:
     self.prefill = jax.jit(self._prefill, donate_argnums=0)
     self.chunk = jax.jit(self._chunk, donate_argnums=0)
     self.evaluate = jax.jit(self.alg.evaluate)
-
-  def init(self) -> Carry:
-    return jax.jit(lambda: self.alg.init(self.seeds))()
+    self.init = jax.jit(lambda: self.alg.init(self.seeds))
 
   def _prefill(self, carry: Carry) -> Carry:
     """`prefill_iters` iterations of uniform random actions, no updates (`learning_starts`)."""
@@ -137,19 +136,25 @@ class CsvLog:
     self._write(rows, "a")
 
 
-def train(config: SGAWPConfig, *, env: Any = None, out_dir: str | None = None,
-          resume: bool = False, progress: bool = True,
+def train(config: SGAWPConfig, *, env: Any = None, trainer: Trainer | None = None,
+          out_dir: str | None = None, resume: bool = False, progress: bool = True,
           on_log: Callable[[list[dict[str, Any]]], None] | None = None) -> list[dict[str, Any]]:
   """Runs (or resumes) SGAWP; returns every metrics row (also written to `out_dir`).
 
   Args:
     env: an env object with the `envs` interface; default `make_env(config.env)`.
+    trainer: reuse the compiled functions of an earlier `Trainer` (its config may differ
+      from `config` only in `total_steps`, which the compiled program does not depend on).
     out_dir: where config.json, metrics.csv and checkpoints/ go (None: nothing written,
       no checkpoints, `resume` not allowed).
   """
   config.validate()
-  env = env if env is not None else make_env(config.env, config.episode_length)
-  trainer = Trainer(env, config)
+  if trainer is None:
+    env = env if env is not None else make_env(config.env, config.episode_length)
+    trainer = Trainer(env, config)
+  elif dataclasses.replace(trainer.config, total_steps=config.total_steps) != config:
+    raise ValueError("trainer was built for a config that differs in more than total_steps")
+  env = trainer.alg.raw_env
   total_iters = -(-config.total_steps // config.steps_per_iter)
   ckpt = None
   carry, resume_step = None, None

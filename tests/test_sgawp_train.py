@@ -64,13 +64,14 @@ def test_same_seed_same_metrics_and_resume_equals_uninterrupted(tmp_path):
   cfg = tiny_config(total_steps=960, seeds=2)
   drop = ("env_steps_per_s", "wall_s")
   key = lambda rows: [{k: v for k, v in r.items() if k not in drop} for r in rows]
-  full = train(cfg, out_dir=str(tmp_path / "a"), progress=False)
-  again = train(cfg, out_dir=str(tmp_path / "b"), progress=False)
+  tr = Trainer(PointMassEnv(40), cfg)  # one compile serves the four runs
+  full = train(cfg, trainer=tr, out_dir=str(tmp_path / "a"), progress=False)
+  again = train(cfg, trainer=tr, out_dir=str(tmp_path / "b"), progress=False)
   np.testing.assert_equal(key(full), key(again))  # determinism
   # Interrupted: stop after the first checkpoint (step 352 per seed), then resume to the end.
-  part = train(dataclasses.replace(cfg, total_steps=320), out_dir=str(tmp_path / "c"),
-               progress=False)
-  rest = train(cfg, out_dir=str(tmp_path / "c"), resume=True, progress=False)
+  part = train(dataclasses.replace(cfg, total_steps=320), trainer=tr,
+               out_dir=str(tmp_path / "c"), progress=False)
+  rest = train(cfg, trainer=tr, out_dir=str(tmp_path / "c"), resume=True, progress=False)
   assert rest[0]["step"] > part[-1]["step"]
   np.testing.assert_equal(key(part + rest), key(full))
   import csv
