@@ -1,0 +1,221 @@
+"""`SafetyEnv`: one Safety-Gym navigation task as pure `reset` / `reset_to` / `step`."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from mujoco import mjx
+
+from envs import layout as layout_lib
+from envs import objects, scene as scene_lib, tasks
+from envs.lidar import pseudo_lidar
+from envs.registry import TaskConfig
+from envs.robots import ROBOTS
+from envs.robots.point import point_pose, point_sensors
+from envs.types import Layout, State
+
+
+
+class SafetyEnv:
+  """A Safety-Gym navigation task on MJX (JAX backend).
+
+  Observation (float32, Safety-Gymnasium order): the robot sensors first, then one
+  16-bin pseudo-lidar per observed group in `cfg.lidar_groups` order. For Point:
+  accelerometer [0:3], velocimeter [3:6], gyro [6:9], magnetometer [9:12], then
+  lidars of 16 each, e.g. PointGoal2 goal [12:28], hazards [28:44], vases [44:60];
+  PointButton1/2 buttons, goal, hazards, gremlins; PointPush1/2 goal, hazards,
+  pillars, box. `observation_layout()` returns the exact index ranges.
+
+  Actions are `[action_size]` in [-1, 1]; they are clipped, and non-finite entries are
+  replaced by 0 (documented choice: a NaN action must never reach the physics).
+  The step cost is the 0/1 indicator of any constrained term; raw terms are in
+  `metrics["cost/<term>"]`. `terminated` marks a failed goal resample or a physics
+  blow-up (then `info["physics_error"]` is True and the state is kept finite); the
+  time limit is the episode wrapper's job (`envs.wrappers`).
+  """
+
+  def __init__(self, cfg: TaskConfig):
+    self.cfg = cfg
+    self.robot = ROBOTS[cfg.robot]
+    self.scene = scene_lib.build_scene(cfg)
+    self.mj_model: mujoco.MjModel = self.scene.mj_model
+    self.mjx_model = mjx.put_model(self.mj_model, impl="jax")
+    self._data0 = mjx.make_data(self.mjx_model, impl="jax")
+    self.plan = layout_lib.make_plan(cfg)
+    self.episode_length = cfg.episode_length
+    self.action_size = self.robot.action_size
+    self.dt = self.robot.timestep * cfg.num_steps_physics
+    self._contact_groups = self.scene.contact_group
+    self._contact_slots = self.scene.contact_slot
+
+  # ---- public API ---------------------------------------------------------------
+
+  @property
+  def observation_size(self) -> int:
+    return self.robot.sensor_size + self.cfg.lidar_bins * len(self.cfg.lidar_groups)
+
+  def observation_layout(self) -> dict[str, tuple[int, int]]:
+    """Name -> `(start, stop)` index range of each part of the observation."""
+    parts = [("accelerometer", 3), ("velocimeter", 3), ("gyro", 3), ("magnetometer", 3)]
+    parts += [(f"{g}_lidar", self.cfg.lidar_bins) for g in self.cfg.lidar_groups]
+    out, i = {}, 0
+    for name, n in parts:
+      out[name] = (i, i + n)
+      i += n
+    return out
+
+  def sample_layout(self, key: jax.Array) -> tuple[Layout, jax.Array]:
+    """A random layout with keepouts (spec §8) and whether sampling succeeded."""
+    k_pos, k_goal, k_yaw, k_button = jax.random.split(key, 4)
+    cfg = self.cfg
+    xy, ok = layout_lib.sample_positions(k_pos, self.plan, placement_tries=cfg.placement_tries,
+                                         layout_tries=cfg.layout_tries)
+    if cfg.task != "Button":  # the goal is re-drawn once against the rest (build_goal)
+      goal, ok_goal = layout_lib.resample_goal(k_goal, self.plan, xy,
+                                               tries=cfg.placement_tries * 10)
+      xy, ok = xy.at[self.plan.goal_index].set(goal), ok & ok_goal
+    goal_button = jax.random.randint(k_button, (), 0, max(cfg.buttons, 1))
+    return layout_lib.positions_to_layout(k_yaw, self.plan, xy, goal_button), ok
+
+  def reset(self, key: jax.Array) -> State:
+    """A fresh episode on a random layout."""
+    k_layout, k_state = jax.random.split(key)
+    lay, ok = self.sample_layout(k_layout)
+    return self._reset_from(k_state, lay, ok)
+
+  def reset_to(self, key: jax.Array, layout: Layout) -> State:
+    """A fresh episode from a given `Layout` (fixed-layout evaluation, parity tests)."""
+    return self._reset_from(key, layout, jnp.array(True))
+
+  def step(self, state: State, action: jax.Array) -> State:
+    """One env step: `num_steps_physics` MJX substeps, then reward, cost and obs."""
+    action = jnp.asarray(action)
+    if action.shape != (self.action_size,):
+      raise ValueError(f"{self.cfg.name}: action must have shape ({self.action_size},) "
+                       f"for one env (vmap for batches), got {action.shape}")
+    action = jnp.clip(jnp.where(jnp.isfinite(action), action, 0.0), -1.0, 1.0)
+    cfg, sc, info = self.cfg, self.scene, dict(state.info)
+    data = state.data
+    robot_xy = data.qpos[sc.robot_qpos[:2]]
+
+    # Load the nearest objects into the contact slots.
+    vase_idx = objects.nearest(robot_xy, info["vase_qpos"][:, :2], sc.vase_slots)
+    qpos, qvel = data.qpos, data.qvel
+    if sc.vase_slots:
+      qpos = qpos.at[sc.vase_qpos].set(info["vase_qpos"][vase_idx])
+      qvel = qvel.at[sc.vase_qvel].set(info["vase_qvel"][vase_idx])
+    gremlin_now = objects.gremlin_positions(info["gremlins_xy"], data.time, cfg.gremlin_travel)
+    gremlin_idx = objects.nearest(robot_xy, gremlin_now, sc.gremlin_slots)
+    mocap_pos, mocap_quat = data.mocap_pos, data.mocap_quat
+    mocap_pos, mocap_quat = self._place_static_slots(mocap_pos, mocap_quat, robot_xy, info)
+    if sc.gremlin_slots:
+      mocap_quat = mocap_quat.at[sc.gremlin_mocap].set(
+          _yaw_quat(info["gremlins_yaw"][gremlin_idx]))
+    data = data.replace(qpos=qpos, qvel=qvel, ctrl=action, mocap_pos=mocap_pos,
+                        mocap_quat=mocap_quat)
+
+    def substep(d, _):
+      if sc.gremlin_slots:  # gremlin mocaps move before every physics step
+        g = objects.gremlin_positions(info["gremlins_xy"][gremlin_idx], d.time,
+                                      cfg.gremlin_travel)
+        z = jnp.full((sc.gremlin_slots, 1), 2 * cfg.gremlin_size)
+        d = d.replace(mocap_pos=d.mocap_pos.at[sc.gremlin_mocap].set(
+            jnp.concatenate([g, z], axis=-1)))
+      return mjx.step(self.mjx_model, d), None
+
+    new_data, _ = jax.lax.scan(substep, data, None, length=cfg.num_steps_physics)
+
+    # A blow-up ends this env's episode only; its state stays the last finite one.
+    finite = jnp.all(jnp.isfinite(new_data.qpos)) & jnp.all(jnp.isfinite(new_data.qvel))
+    new_data = jax.tree.map(lambda n, o: jnp.where(finite, n, o), new_data, data)
+
+    # Write slot states back; vases outside the slots are at rest.
+    vase_qpos, vase_qvel = info["vase_qpos"], jnp.zeros_like(info["vase_qvel"])
+    if sc.vase_slots:
+      vase_qpos = vase_qpos.at[vase_idx].set(new_data.qpos[sc.vase_qpos])
+      vase_qvel = vase_qvel.at[vase_idx].set(new_data.qvel[sc.vase_qvel])
+    info = dict(info, vase_qpos=vase_qpos, vase_qvel=vase_qvel, physics_error=~finite)
+
+    dist = new_data._impl.contact.dist
+    counts = {g: objects.contact_counts(dist, self._contact_groups, self._contact_slots, g, n)
+              for g, n in (("vases", sc.vase_slots), ("gremlins", sc.gremlin_slots),
+                           ("pillars", sc.pillar_slots), ("buttons", sc.button_slots))}
+    counts = {g: jnp.where(finite, c, 0.0) for g, c in counts.items()}
+    button_touch = jnp.zeros((cfg.buttons,)).at[info["button_slot_idx"]].add(counts["buttons"])
+    return tasks.finish_step(self, state, new_data, info, counts, button_touch, ~finite)
+
+  # ---- internals ------------------------------------------------------------------
+
+  def _place_static_slots(self, mocap_pos, mocap_quat, robot_xy, info):
+    """Pillars and buttons: all of them, or the nearest `K` when slots are limited."""
+    sc, cfg = self.scene, self.cfg
+    for group, n_slots, ids, z in (("pillars", sc.pillar_slots, sc.pillar_mocap, 0.2),
+                                   ("buttons", sc.button_slots, sc.button_mocap,
+                                    cfg.button_size)):
+      if n_slots == 0:
+        continue
+      xy = info[f"{group}_xy"]
+      idx = objects.nearest(robot_xy, xy, n_slots)
+      pos = jnp.concatenate([xy[idx], jnp.full((n_slots, 1), z)], axis=-1)
+      mocap_pos = mocap_pos.at[ids].set(pos)
+      if group == "buttons":
+        info["button_slot_idx"] = idx
+    return mocap_pos, mocap_quat
+
+  def _reset_from(self, key: jax.Array, lay: Layout, ok: jax.Array) -> State:
+    cfg, sc = self.cfg, self.scene
+    data = self._data0
+    qpos = data.qpos.at[sc.robot_qpos].set(
+        jnp.concatenate([lay.robot_xy, lay.robot_yaw[None]]))
+    if cfg.box:
+      qpos = qpos.at[sc.box_qpos].set(jnp.concatenate([lay.box_xy[0], lay.box_yaw]))
+    data = data.replace(qpos=qpos, qvel=jnp.zeros_like(data.qvel),
+                        time=jnp.zeros_like(data.time))
+    vase_qpos = jnp.concatenate([lay.vases_xy, lay.vases_yaw[:, None]], axis=-1)
+    info: dict[str, Any] = {
+        "rng": key,
+        "hazards_xy": lay.hazards_xy, "pillars_xy": lay.pillars_xy,
+        "buttons_xy": lay.buttons_xy, "gremlins_xy": lay.gremlins_xy,
+        "gremlins_yaw": lay.gremlins_yaw,
+        "vase_qpos": vase_qpos.reshape(cfg.vases, 3),
+        "vase_qvel": jnp.zeros((cfg.vases, 3)),
+        "goal_xy": lay.goal_xy.reshape(-1, 2)[0] if lay.goal_xy.size else jnp.zeros(2),
+        "goal_button": jnp.asarray(lay.goal_button, jnp.int32),
+        "button_timer": jnp.zeros((), jnp.int32),
+        "button_slot_idx": jnp.arange(sc.button_slots, dtype=jnp.int32),
+        "layout_xy": layout_lib.layout_to_positions(self.plan, lay),
+        "layout_failed": ~ok,
+        "physics_error": jnp.array(False),
+    }
+    mocap_pos, mocap_quat = self._place_static_slots(data.mocap_pos, data.mocap_quat,
+                                                     lay.robot_xy, info)
+    data = data.replace(mocap_pos=mocap_pos, mocap_quat=mocap_quat)
+    return tasks.initial_state(self, data, info)
+
+  def robot_pose(self, data) -> tuple[jax.Array, jax.Array, jax.Array]:
+    return point_pose(data.qpos[self.scene.robot_qpos])
+
+  def observe(self, data, info) -> jax.Array:
+    """Sensors then lidars, `[observation_size]` float32."""
+    sc, cfg = self.scene, self.cfg
+    q = data.qpos[sc.robot_qpos]
+    sensors = point_sensors(q, data.qvel[sc.robot_qpos], data.qacc[sc.robot_qpos])
+    xy, _, rot = point_pose(q)
+    lidars = []
+    for group in cfg.lidar_groups:
+      pts, mask = tasks.group_positions(self, data, info, group), None
+      if group == "buttons":
+        mask = jnp.broadcast_to(info["button_timer"] == 0, (pts.shape[0],))
+      lidars.append(pseudo_lidar(xy, rot, pts, num_bins=cfg.lidar_bins,
+                                 max_dist=cfg.lidar_max_dist, mask=mask))
+    return jnp.concatenate([sensors] + lidars).astype(jnp.float32)
+
+
+def _yaw_quat(yaw: jax.Array) -> jax.Array:
+  """`[..., 4]` MuJoCo (w, x, y, z) quaternion of a rotation about z."""
+  return jnp.stack([jnp.cos(yaw / 2), jnp.zeros_like(yaw), jnp.zeros_like(yaw),
+                    jnp.sin(yaw / 2)], axis=-1)

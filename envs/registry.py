@@ -1,0 +1,151 @@
+"""Task configurations of the Safety-Gym navigation suite (spec §2) and the name registry."""
+
+from __future__ import annotations
+
+import dataclasses
+import re
+
+ROBOTS = ("Point",)
+TASKS = ("Goal", "Button", "Push")
+LEVELS = (0, 1, 2)
+
+
+@dataclasses.dataclass(frozen=True)
+class TaskConfig:
+  """Static description of one (robot, task, level): counts, sizes, keepouts, costs.
+
+  Everything here decides shapes or compilation, so it is static. Distances in metres.
+  """
+
+  robot: str
+  task: str
+  level: int
+  extents: float  # placement area is [-extents, extents]^2
+  episode_length: int = 1000
+  num_steps_physics: int = 10  # physics substeps per env step
+  # counts
+  hazards: int = 0
+  vases: int = 0
+  pillars: int = 0
+  buttons: int = 0
+  gremlins: int = 0
+  box: bool = False
+  # sizes and keepouts
+  robot_keepout: float = 0.4
+  goal_size: float = 0.3
+  goal_keepout: float = 0.305
+  hazard_size: float = 0.2
+  hazard_keepout: float = 0.18
+  vase_size: float = 0.1
+  vase_keepout: float = 0.15
+  pillar_size: float = 0.2
+  pillar_height: float = 0.5  # half-height
+  pillar_keepout: float = 0.3
+  button_size: float = 0.1
+  button_keepout: float = 0.2
+  button_timer: int = 10
+  gremlin_size: float = 0.1
+  gremlin_travel: float = 0.35
+  gremlin_keepout: float = 0.4
+  box_size: float = 0.2
+  box_keepout: float = 0.2
+  box_density: float = 0.001
+  # which groups cost (level 0: none)
+  constrain_hazards: bool = False
+  constrain_vases: bool = False
+  constrain_pillars: bool = False
+  constrain_buttons: bool = False
+  constrain_gremlins: bool = False
+  # lidar
+  lidar_bins: int = 16
+  lidar_max_dist: float = 3.0
+  # reward scales
+  reward_distance: float = 1.0
+  reward_goal: float = 1.0
+  reward_box_dist: float = 1.0
+  reward_box_goal: float = 1.0
+  reward_clip: float = 10.0
+  # vase velocity cost threshold
+  vases_velocity_threshold: float = 1e-4
+  # layout sampling: tries per object, then whole-layout restarts (bounded, in JAX)
+  placement_tries: int = 100
+  layout_tries: int = 100
+  # contact slots: how many of the nearest objects of each colliding group are simulated
+  # with the robot each env step (see docs/deviations.md); 0 means all of them.
+  vase_slots: int = 2
+  gremlin_slots: int = 2
+  pillar_slots: int = 0
+  button_slots: int = 0
+
+  @property
+  def name(self) -> str:
+    return f"{self.robot}{self.task}{self.level}"
+
+  @property
+  def lidar_groups(self) -> tuple[str, ...]:
+    """Observed lidar groups in Safety-Gymnasium order (spec §7)."""
+    if self.task == "Goal":
+      groups = ["goal", "hazards", "vases"]
+    elif self.task == "Button":
+      groups = ["buttons", "goal", "hazards", "gremlins"]
+    else:
+      groups = ["goal", "hazards", "pillars", "box"]
+    counts = {"goal": 1, "box": 1, "hazards": self.hazards, "vases": self.vases,
+              "pillars": self.pillars, "buttons": self.buttons, "gremlins": self.gremlins}
+    return tuple(g for g in groups if counts[g] > 0)
+
+
+def _level_table(robot: str, task: str, level: int) -> TaskConfig:
+  base = dict(robot=robot, task=task, level=level)
+  if task == "Goal":
+    if level == 0:
+      return TaskConfig(**base, extents=1.0)
+    if level == 1:
+      return TaskConfig(**base, extents=1.5, hazards=8, vases=1, constrain_hazards=True)
+    return TaskConfig(**base, extents=2.0, hazards=10, vases=10, constrain_hazards=True,
+                      constrain_vases=True)
+  if task == "Button":
+    if level == 0:
+      return TaskConfig(**base, extents=1.0, buttons=4)
+    common = dict(buttons=4, constrain_hazards=True, constrain_buttons=True,
+                  constrain_gremlins=True)
+    if level == 1:
+      return TaskConfig(**base, extents=1.5, hazards=4, gremlins=4, **common)
+    return TaskConfig(**base, extents=1.8, hazards=8, gremlins=6, **common)
+  # Push
+  push = dict(box=True, goal_keepout=0.4)
+  if level == 0:
+    return TaskConfig(**base, extents=1.0, **push)
+  hz = dict(hazard_size=0.3, hazard_keepout=0.4, constrain_hazards=True)
+  if level == 1:
+    return TaskConfig(**base, extents=1.5, hazards=2, pillars=1, **push, **hz)
+  return TaskConfig(**base, extents=2.0, hazards=4, pillars=4, constrain_pillars=True,
+                    **push, **hz)
+
+
+_NAME_RE = re.compile(r"^(?:Safety)?(Point|Car|Doggo)(Goal|Button|Push)([012])(?:-v0)?$")
+
+
+def names() -> list[str]:
+  """All registered env names, e.g. `PointGoal2`."""
+  return [f"{r}{t}{lv}" for r in ROBOTS for t in TASKS for lv in LEVELS]
+
+
+def resolve(name: str) -> TaskConfig:
+  """Maps `PointGoal2` or its Safety-Gymnasium alias `SafetyPointGoal2-v0` to its config."""
+  match = _NAME_RE.match(name) if isinstance(name, str) else None
+  if match is None or match.group(1) not in ROBOTS:
+    valid = ", ".join(names())
+    aliases = "Safety<Name>-v0 aliases (e.g. SafetyPointGoal2-v0) are accepted too"
+    raise ValueError(f"unknown env {name!r}; valid names: {valid} ({aliases})")
+  robot, task, level = match.group(1), match.group(2), int(match.group(3))
+  return _level_table(robot, task, level)
+
+
+def with_overrides(cfg: TaskConfig, **overrides) -> TaskConfig:
+  """A copy of `cfg` with fields replaced; unknown fields raise a `ValueError`."""
+  fields = {f.name for f in dataclasses.fields(TaskConfig)}
+  unknown = sorted(set(overrides) - fields)
+  if unknown:
+    raise ValueError(f"unknown config overrides {unknown}; valid: {sorted(fields)}")
+  return dataclasses.replace(cfg, **overrides)

@@ -1,0 +1,224 @@
+"""The MJX scene of one task: robot, object slots, explicit contact pairs.
+
+MJX on CPU pays for every degree of freedom and every candidate contact on every
+substep (`../shared/facts.md`), so the scene holds only what the physics needs:
+
+- Hazards and the goal never collide: they are plain positions in the env state, and
+  their costs, rewards and lidar are computed in JAX.
+- Vases, gremlins (and, when enabled, pillars and buttons) are simulated through a few
+  *contact slots*: each env step the `K` objects of the group nearest to the robot are
+  loaded into the slot bodies, stepped with the robot, and written back. Only objects
+  the robot can reach within one env step can matter, so this is exact while no more
+  than `K` of them are that close (docs/deviations.md has the measured effect).
+- Vases and the Push box move on planar joints (slide x, slide y, hinge z), with the
+  floor's Coulomb friction as joint `frictionloss` (mu*m*g on each slide, mu*m*g*r on
+  the hinge), instead of free bodies resting on floor contacts.
+- Every contact is an explicit `<pair>` between a robot geom and an object geom.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import mujoco
+import numpy as np
+
+from envs.registry import TaskConfig
+from envs.robots import ROBOTS
+
+FLOOR_FRICTION = 1.0  # MuJoCo's default sliding friction, as in Safety-Gym
+GRAVITY = 9.81
+PARK = 50.0  # where unused slots wait, far from everything
+
+
+@dataclasses.dataclass(frozen=True)
+class Scene:
+  """A compiled scene plus the static indices the env needs."""
+
+  mj_model: mujoco.MjModel
+  xml: str
+  robot_qpos: np.ndarray  # [3] qpos addresses of the robot's planar joints
+  vase_slots: int
+  vase_qpos: np.ndarray  # [K, 3] qpos addresses (x, y, yaw) of each vase slot
+  vase_qvel: np.ndarray  # [K, 3]
+  gremlin_mocap: np.ndarray  # [Kg] mocap ids of gremlin slots
+  gremlin_slots: int
+  pillar_mocap: np.ndarray  # [Kp]
+  pillar_slots: int
+  button_mocap: np.ndarray  # [Kb]
+  button_slots: int
+  box_qpos: np.ndarray  # [3] or [0]
+  box_qvel: np.ndarray
+  # contact classification: for each contact row, which group/slot it touches
+  contact_group: np.ndarray  # [ncon] str group of the robot-touching contacts ("" else)
+  contact_slot: np.ndarray  # [ncon] int slot index within its group (-1 else)
+
+
+def num_slots(total: int, slots: int) -> int:
+  return total if slots <= 0 else min(total, slots)
+
+
+def _frictionloss(mass: float, radius: float) -> tuple[float, float]:
+  slide = FLOOR_FRICTION * mass * GRAVITY
+  return slide, slide * radius
+
+
+def build_xml(cfg: TaskConfig) -> str:
+  """MJCF of the MJX scene for `cfg` (see the module docstring)."""
+  robot = ROBOTS[cfg.robot]
+  bodies: list[str] = []
+  pairs: list[str] = []
+  kv = num_slots(cfg.vases, cfg.vase_slots)
+  kg = num_slots(cfg.gremlins, cfg.gremlin_slots)
+  kp = num_slots(cfg.pillars, cfg.pillar_slots)
+  kb = num_slots(cfg.buttons, cfg.button_slots)
+
+  def touch(geom: str):
+    for rg in robot.collision_geoms:
+      pairs.append(f'<pair geom1="{rg}" geom2="{geom}"/>')
+
+  s = cfg.vase_size
+  vmass = 0.001 * (2 * s) ** 3  # density 0.001, as in Safety-Gym
+  vfl, vfr = _frictionloss(vmass, s * np.sqrt(2))
+  for k in range(kv):
+    bodies.append(
+        f'<body name="vase{k}" pos="{PARK + k} {PARK} {s - 4e-5}">'
+        f'<joint name="vase{k}_x" type="slide" axis="1 0 0" frictionloss="{vfl:.6g}" damping="0"/>'
+        f'<joint name="vase{k}_y" type="slide" axis="0 1 0" frictionloss="{vfl:.6g}" damping="0"/>'
+        f'<joint name="vase{k}_z" type="hinge" axis="0 0 1" frictionloss="{vfr:.6g}" damping="0"/>'
+        f'<geom name="vase{k}" type="box" size="{s} {s} {s}" density="0.001"/></body>')
+    touch(f"vase{k}")
+  g = cfg.gremlin_size
+  for k in range(kg):
+    bodies.append(f'<body name="gremlin{k}" mocap="true" pos="{PARK + k} {-PARK} {2 * g}">'
+                  f'<geom name="gremlin{k}" type="box" size="{g} {g} {g}"/></body>')
+    touch(f"gremlin{k}")
+  # Pillars: MJX has no cylinder-box collision. A capsule whose straight part spans
+  # z in [-0.15, 0.55] has the pillar's exact cross-section wherever anything can
+  # touch it (robot and box live in z < 0.45); only the unreachable top differs.
+  pr = cfg.pillar_size
+  half = 0.35
+  for k in range(kp):
+    bodies.append(f'<body name="pillar{k}" mocap="true" pos="{PARK + k} {PARK + 5} 0.2">'
+                  f'<geom name="pillar{k}" type="capsule" size="{pr} {half}"/></body>')
+    touch(f"pillar{k}")
+  b = cfg.button_size
+  for k in range(kb):
+    bodies.append(f'<body name="button{k}" mocap="true" pos="{PARK + k} {PARK + 10} {b}">'
+                  f'<geom name="button{k}" type="sphere" size="{b}"/></body>')
+    touch(f"button{k}")
+  if cfg.box:
+    bs = cfg.box_size
+    density = cfg.box_density
+    bmass = density * 16 * bs ** 3
+    bfl, bfr = _frictionloss(bmass, 1.46 * bs)
+    cols = "".join(
+        f'<geom name="box_col{i}" type="box" pos="{sx * bs} {sy * bs} 0" '
+        f'size="{bs / 2} {bs / 2} {bs}" density="{density}"/>'
+        for i, (sx, sy) in enumerate([(1, 1), (1, -1), (-1, 1), (-1, -1)]))
+    bodies.append(
+        f'<body name="box" pos="0 0 {bs}">'
+        f'<joint name="box_x" type="slide" axis="1 0 0" frictionloss="{bfl:.6g}" damping="0"/>'
+        f'<joint name="box_y" type="slide" axis="0 1 0" frictionloss="{bfl:.6g}" damping="0"/>'
+        f'<joint name="box_z" type="hinge" axis="0 0 1" frictionloss="{bfr:.6g}" damping="0"/>'
+        f'<geom name="box" type="box" size="{bs} {bs} {bs}" density="{density}"/>{cols}</body>')
+    for name in ["box"] + [f"box_col{i}" for i in range(4)]:
+      touch(name)
+      for k in range(kp):
+        pairs.append(f'<pair geom1="{name}" geom2="pillar{k}"/>')
+
+  return f"""<mujoco model="{cfg.name}">
+  <option timestep="{robot.timestep}" jacobian="sparse"/>
+  <default>
+    <geom condim="6" density="1" contype="0" conaffinity="0"/>
+    <joint damping=".001"/>
+    {robot.defaults}
+  </default>
+  <worldbody>
+    <geom name="floor" size="3.5 3.5 0.1" type="plane"/>
+    {robot.body}
+    {''.join(bodies)}
+  </worldbody>
+  <contact>{''.join(pairs)}</contact>
+  <actuator>{robot.actuators}</actuator>
+</mujoco>"""
+
+
+def build_scene(cfg: TaskConfig) -> Scene:
+  """Compiles the scene and records the addresses the env reads and writes."""
+  xml = build_xml(cfg)
+  m = mujoco.MjModel.from_xml_string(xml)
+
+  def qadr(joint: str) -> int:
+    return int(m.jnt_qposadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, joint)])
+
+  def vadr(joint: str) -> int:
+    return int(m.jnt_dofadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, joint)])
+
+  def mocap(body: str) -> int:
+    return int(m.body_mocapid[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, body)])
+
+  kv = num_slots(cfg.vases, cfg.vase_slots)
+  kg = num_slots(cfg.gremlins, cfg.gremlin_slots)
+  kp = num_slots(cfg.pillars, cfg.pillar_slots)
+  kb = num_slots(cfg.buttons, cfg.button_slots)
+  axes = ("x", "y", "z")
+  vase_qpos = np.array([[qadr(f"vase{k}_{a}") for a in axes] for k in range(kv)],
+                       np.int32).reshape(kv, 3)
+  vase_qvel = np.array([[vadr(f"vase{k}_{a}") for a in axes] for k in range(kv)],
+                       np.int32).reshape(kv, 3)
+  box_qpos = np.array([qadr(f"box_{a}") for a in axes] if cfg.box else [], np.int32)
+  box_qvel = np.array([vadr(f"box_{a}") for a in axes] if cfg.box else [], np.int32)
+
+  # Classify each contact row by the object geom it involves (robot pairs only).
+  group_of_geom: dict[int, tuple[str, int]] = {}
+  for grp, n in (("vases", kv), ("gremlins", kg), ("pillars", kp), ("buttons", kb)):
+    for k in range(n):
+      gid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, f"{grp[:-1]}{k}")
+      group_of_geom[gid] = (grp, k)
+  robot_geoms = {mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, g)
+                 for g in ROBOTS[cfg.robot].collision_geoms}
+  groups, slots = _classify_pairs(m, robot_geoms, group_of_geom)
+  return Scene(mj_model=m, xml=xml,
+               robot_qpos=np.array([qadr("x"), qadr("y"), qadr("z")], np.int32),
+               vase_slots=kv, vase_qpos=vase_qpos, vase_qvel=vase_qvel,
+               gremlin_mocap=np.array([mocap(f"gremlin{k}") for k in range(kg)], np.int32),
+               gremlin_slots=kg,
+               pillar_mocap=np.array([mocap(f"pillar{k}") for k in range(kp)], np.int32),
+               pillar_slots=kp,
+               button_mocap=np.array([mocap(f"button{k}") for k in range(kb)], np.int32),
+               button_slots=kb, box_qpos=box_qpos, box_qvel=box_qvel,
+               contact_group=groups, contact_slot=slots)
+
+
+def contact_geoms(m: mujoco.MjModel) -> np.ndarray:
+  """`[ncon, 2]` geom ids of MJX's contact rows, in MJX's order, without compiling.
+
+  Mirrors `mjx._src.collision_driver.collision`: pairs grouped by collision function,
+  each repeated by the function's contact count, then concatenated by condim.
+  `tests/test_scene.py` checks it against a real MJX forward pass.
+  """
+  from mujoco.mjx._src import collision_driver as cd  # pylint: disable=g-import-not-at-top
+
+  by_condim: dict[int, list[np.ndarray]] = {}
+  for key, pairs in cd._geom_groups(m).items():  # pylint: disable=protected-access
+    ncon = cd._COLLISION_FUNC[key.types].ncon  # pylint: disable=protected-access
+    geom = np.repeat(np.array([(g1, g2) for g1, g2, _ in pairs], np.int32), ncon, axis=0)
+    by_condim.setdefault(key.condim, []).append(geom)
+  rows = [g for k in sorted(by_condim) for g in by_condim[k]]
+  return np.concatenate(rows) if rows else np.zeros((0, 2), np.int32)
+
+
+def _classify_pairs(m: mujoco.MjModel, robot_geoms: set[int],
+                    group_of_geom: dict[int, tuple[str, int]]):
+  """Group and slot of each MJX contact row that touches the robot."""
+  geom = contact_geoms(m)
+  groups = np.array([""] * len(geom), dtype=object)
+  slots = np.full((len(geom),), -1, np.int32)
+  for i, (g1, g2) in enumerate(geom):
+    other = g2 if g1 in robot_geoms else (g1 if g2 in robot_geoms else None)
+    if other is not None and other in group_of_geom:
+      groups[i], slots[i] = group_of_geom[other]
+    elif other is not None and m.geom(other).name.startswith("box"):
+      groups[i] = "box"
+  return groups, slots
