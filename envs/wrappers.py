@@ -136,7 +136,7 @@ class AutoResetWrapper(Wrapper):
       # Physics, obs and task bookkeeping come from the fresh episode; the step's
       # reward/cost/flags and the final-episode summaries stay with the caller.
       keep = ("final_obs", "final_return", "final_cost", "final_length")
-      finfo = {k: (s.info[k] if k in keep else v) for k, v in fresh.info.items()}
+      finfo = dict(fresh.info, **{k: s.info[k] for k in keep})
       merged = fresh.replace(reward=s.reward, cost=s.cost, terminated=s.terminated,
                              truncated=s.truncated, metrics=s.metrics, info=finfo)
       return _select(done, merged, s)
