@@ -6,10 +6,12 @@ envs; task transitions always enter the shared buffer, safety transitions only w
 threshold advance; then `updates_per_iter` times: sample a batch per learner, add the
 scaled curiosity reward, update the ICM, the task learner and the safety learner.
 
-Layout of the carry: per-seed learning state `AgentState` has leaves `[S, ...]`; env
-states are `[S, N, ...]`. Env steps run on the flattened `[S * N]` batch *outside* the
-seed vmap: under vmap the auto-reset `lax.cond` would become a select that pays for a
-reset on every step; flattened, it stays a real branch.
+Layout of the carry: per-seed learning state `AgentState` has leaves `[S, ...]`; the
+env state is `[S, 2N, ...]`, task envs first, safety envs last. Both policies' envs step
+in *one* call on the flattened `[S * 2N]` batch, outside the seed vmap: the vectorised
+MJX step at these sizes is latency-bound (one call for 16 or 96 envs costs about the
+same), so one call instead of 2S calls is most of the speed; and under vmap the
+auto-reset `lax.cond` would become a select that pays for a reset on every step.
 """
 
 from __future__ import annotations
@@ -65,11 +67,11 @@ class AgentState:
 
 @struct.dataclass
 class Carry:
-  """The whole training state: `agent` leaves `[S, ...]`, env states `[S, N, ...]`."""
+  """The whole training state: `agent` leaves `[S, ...]`, `env` leaves `[S, 2N, ...]`
+  (envs `[:N]` belong to the task policy, `[N:]` to the safety policy)."""
 
   agent: AgentState
-  task_env: State
-  safety_env: State
+  env: State
 
 
 class _FinalKeysOnReset(wrappers.Wrapper):
@@ -98,11 +100,12 @@ def wrap_for_training(env: Any, episode_length: int | None = None) -> wrappers.A
 
 
 def _flat(tree: Any) -> Any:
-  return jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), tree)
+  return jax.tree.map(lambda x: x.reshape((x.shape[0] * x.shape[1],) + x.shape[2:]), tree)
 
 
 def _unflat(tree: Any, s: int) -> Any:
-  return jax.tree.map(lambda x: x.reshape((s, -1) + x.shape[1:]), tree)
+  # Explicit sizes, not -1: some leaves are zero-sized (absent object groups).
+  return jax.tree.map(lambda x: x.reshape((s, x.shape[0] // s) + x.shape[1:]), tree)
 
 
 class SGAWP:
@@ -134,13 +137,10 @@ class SGAWP:
   def init(self, seeds: Sequence[int]) -> Carry:
     """Carry for runs with the given integer seeds (run i depends only on `seeds[i]`)."""
     keys = jnp.stack([jax.random.PRNGKey(int(s)) for s in seeds])
-    k_agent, k_task, k_safe = jnp.moveaxis(jax.vmap(lambda k: jax.random.split(k, 3))(keys), 1, 0)
-    n = self.config.num_envs
-    env_keys = lambda k: _flat(jax.vmap(lambda kk: jax.random.split(kk, n))(k))
-    s = len(seeds)
+    k_agent, k_env = jnp.moveaxis(jax.vmap(lambda k: jax.random.split(k, 2))(keys), 1, 0)
+    env_keys = _flat(jax.vmap(lambda k: jax.random.split(k, 2 * self.config.num_envs))(k_env))
     return Carry(agent=jax.vmap(self._init_agent)(k_agent),
-                 task_env=_unflat(self.env.reset(env_keys(k_task)), s),
-                 safety_env=_unflat(self.env.reset(env_keys(k_safe)), s))
+                 env=_unflat(self.env.reset(env_keys), len(seeds)))
 
   # ---- acting -------------------------------------------------------------------------
   def _act(self, module: Any, lstate: Any, obs: jax.Array, key: jax.Array, *, random: bool,
@@ -209,12 +209,15 @@ class SGAWP:
     act = lambda m, ls, o, k: jax.vmap(lambda l, oo, kk: self._act(m, l, oo, kk, random=random))(
         ls, o, k)
     # Task policy then safety policy act on their own envs (Algorithm 1, lines 4 and 7).
-    a_task = act(self.task_learner, agent.task, carry.task_env.obs, keys[:, 1])
-    a_safe = act(self.safety_learner, agent.safety, carry.safety_env.obs, keys[:, 2])
-    n_task = self._step_envs(carry.task_env, a_task)
-    n_safe = self._step_envs(carry.safety_env, a_safe)
-    task_tr = self._transition(carry.task_env, n_task, a_task, buf.TASK_POLICY)
-    safe_tr = self._transition(carry.safety_env, n_safe, a_safe, buf.SAFETY_POLICY)
+    n = self.config.num_envs
+    part = lambda tree, sl: jax.tree.map(lambda x: x[:, sl], tree)
+    task_env, safety_env = part(carry.env, slice(0, n)), part(carry.env, slice(n, 2 * n))
+    a_task = act(self.task_learner, agent.task, task_env.obs, keys[:, 1])
+    a_safe = act(self.safety_learner, agent.safety, safety_env.obs, keys[:, 2])
+    nstate = self._step_envs(carry.env, jnp.concatenate([a_task, a_safe], axis=1))
+    n_task, n_safe = part(nstate, slice(0, n)), part(nstate, slice(n, 2 * n))
+    task_tr = self._transition(task_env, n_task, a_task, buf.TASK_POLICY)
+    safe_tr = self._transition(safety_env, n_safe, a_safe, buf.SAFETY_POLICY)
     kept = jax.vmap(lambda t, r: thr.keep_mask(t, r).sum())(agent.threshold, safe_tr.reward)
     agent = jax.vmap(self._store)(agent, task_tr, safe_tr, n_safe.done)
 
@@ -235,7 +238,7 @@ class SGAWP:
     metrics: dict[str, jax.Array] = {}
     if learn:
       agent, metrics = jax.vmap(self._learn)(agent, keys[:, 3])
-    return Carry(agent=agent, task_env=n_task, safety_env=n_safe), metrics
+    return Carry(agent=agent, env=nstate), metrics
 
   # ---- evaluation ---------------------------------------------------------------------
   def evaluate(self, carry: Carry, keys: jax.Array) -> dict[str, jax.Array]:
