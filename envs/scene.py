@@ -82,7 +82,8 @@ def build_xml(cfg: TaskConfig) -> str:
   vfl, vfr = _frictionloss(vmass, s * np.sqrt(2))
   for k in range(kv):
     bodies.append(
-        f'<body name="vase{k}" pos="{PARK + k} {PARK} {s - 4e-5}">'
+        # Origin at 0: the slide joints' qpos is the vase's world XY (the env loads slots).
+        f'<body name="vase{k}" pos="0 0 {s - 4e-5}">'
         f'<joint name="vase{k}_x" type="slide" axis="1 0 0" frictionloss="{vfl:.6g}" damping="0"/>'
         f'<joint name="vase{k}_y" type="slide" axis="0 1 0" frictionloss="{vfl:.6g}" damping="0"/>'
         f'<joint name="vase{k}_z" type="hinge" axis="0 0 1" frictionloss="{vfr:.6g}" damping="0"/>'
