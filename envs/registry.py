@@ -67,9 +67,11 @@ class TaskConfig:
   reward_clip: float = 10.0
   # vase velocity cost threshold
   vases_velocity_threshold: float = 1e-4
-  # layout sampling: tries per object, then whole-layout restarts (bounded, in JAX)
+  # layout sampling: tries per object, then whole-layout restarts (bounded, in JAX).
+  # Safety-Gym's bounds (spec §8). One whole-layout try succeeds with p ~ 0.02 in
+  # PointButton1/2, so 100 restarts left ~12% of their layouts failed (measured).
   placement_tries: int = 100
-  layout_tries: int = 100
+  layout_tries: int = 10000
   # contact slots: how many of the nearest objects of each colliding group are simulated
   # with the robot each env step (see docs/deviations.md); 0 means all of them.
   vase_slots: int = 2
