@@ -13,9 +13,10 @@ from mujoco import mjx
 from envs import layout as layout_lib
 from envs import objects, scene as scene_lib, tasks
 from envs.lidar import pseudo_lidar
+from envs.physics import Physics
 from envs.registry import TaskConfig
 from envs.robots import ROBOTS
-from envs.robots.point import point_pose, point_sensors
+from envs.robots.point import point_free_qacc, point_pose, point_sensors
 from envs.types import Layout, State
 
 
@@ -51,6 +52,7 @@ class SafetyEnv:
     self.dt = self.robot.timestep * cfg.num_steps_physics
     self._contact_groups = self.scene.contact_group
     self._contact_slots = self.scene.contact_slot
+    self.physics = Physics(cfg, self.scene, self.mjx_model)
 
   # ---- public API ---------------------------------------------------------------
 
@@ -93,6 +95,26 @@ class SafetyEnv:
 
   def step(self, state: State, action: jax.Array) -> State:
     """One env step: `num_steps_physics` MJX substeps, then reward, cost and obs."""
+    data, aux = self._pre_physics(state, action)
+    new_data = self.physics.full(data, aux["gremlin_xy"])
+    return self._post_physics(state, data, new_data, aux)
+
+  def step_batch(self, state: State, action: jax.Array) -> State:
+    """`step` for a batch `[N]` (what `envs.wrappers.VmapWrapper` calls).
+
+    Same result as `vmap(step)`, but the full scene runs only for envs with an object
+    within reach (see `envs.physics`), which is what makes large batches cheap.
+    """
+    if action.ndim != 2 or action.shape[1] != self.action_size:
+      raise ValueError(f"{self.cfg.name}: batched action must have shape "
+                       f"(num_envs, {self.action_size}), got {action.shape}")
+    data, aux = jax.vmap(self._pre_physics)(state, action)
+    need = jax.vmap(self.physics.near)(data, aux["gremlin_xy"], state.info)
+    new_data = self.physics.step_batch(data, aux["gremlin_xy"], need)
+    return jax.vmap(self._post_physics)(state, data, new_data, aux)
+
+  def _pre_physics(self, state: State, action: jax.Array):
+    """Validates the action and loads the nearest objects into the contact slots."""
     action = jnp.asarray(action)
     if action.shape != (self.action_size,):
       raise ValueError(f"{self.cfg.name}: action must have shape ({self.action_size},) "
@@ -101,8 +123,6 @@ class SafetyEnv:
     cfg, sc, info = self.cfg, self.scene, dict(state.info)
     data = state.data
     robot_xy = data.qpos[sc.robot_qpos[:2]]
-
-    # Load the nearest objects into the contact slots.
     vase_idx = objects.nearest(robot_xy, info["vase_qpos"][:, :2], sc.vase_slots)
     qpos, qvel = data.qpos, data.qvel
     if sc.vase_slots:
@@ -110,30 +130,27 @@ class SafetyEnv:
       qvel = qvel.at[sc.vase_qvel].set(info["vase_qvel"][vase_idx])
     gremlin_now = objects.gremlin_positions(info["gremlins_xy"], data.time, cfg.gremlin_travel)
     gremlin_idx = objects.nearest(robot_xy, gremlin_now, sc.gremlin_slots)
-    mocap_pos, mocap_quat = data.mocap_pos, data.mocap_quat
-    mocap_pos, mocap_quat = self._place_static_slots(mocap_pos, mocap_quat, robot_xy, info)
+    mocap_pos, mocap_quat = self._place_static_slots(data.mocap_pos, data.mocap_quat,
+                                                     robot_xy, info)
     if sc.gremlin_slots:
       mocap_quat = mocap_quat.at[sc.gremlin_mocap].set(
           _yaw_quat(info["gremlins_yaw"][gremlin_idx]))
     data = data.replace(qpos=qpos, qvel=qvel, ctrl=action, mocap_pos=mocap_pos,
                         mocap_quat=mocap_quat)
+    aux = {"vase_idx": vase_idx, "gremlin_xy": info["gremlins_xy"][gremlin_idx],
+           "button_slot_idx": info["button_slot_idx"]}
+    return data, aux
 
-    def substep(d, _):
-      if sc.gremlin_slots:  # gremlin mocaps move before every physics step
-        g = objects.gremlin_positions(info["gremlins_xy"][gremlin_idx], d.time,
-                                      cfg.gremlin_travel)
-        z = jnp.full((sc.gremlin_slots, 1), 2 * cfg.gremlin_size)
-        d = d.replace(mocap_pos=d.mocap_pos.at[sc.gremlin_mocap].set(
-            jnp.concatenate([g, z], axis=-1)))
-      return mjx.step(self.mjx_model, d), None
-
-    new_data, _ = jax.lax.scan(substep, data, None, length=cfg.num_steps_physics)
-
+  def _post_physics(self, state: State, data, new_data, aux) -> State:
+    """Writes slots back, counts contacts, then reward, cost and obs."""
+    cfg, sc = self.cfg, self.scene
+    info = dict(state.info, button_slot_idx=aux["button_slot_idx"])
     # A blow-up ends this env's episode only; its state stays the last finite one.
     finite = jnp.all(jnp.isfinite(new_data.qpos)) & jnp.all(jnp.isfinite(new_data.qvel))
     new_data = jax.tree.map(lambda n, o: jnp.where(finite, n, o), new_data, data)
 
     # Write slot states back; vases outside the slots are at rest.
+    vase_idx = aux["vase_idx"]
     vase_qpos, vase_qvel = info["vase_qpos"], jnp.zeros_like(info["vase_qvel"])
     if sc.vase_slots:
       vase_qpos = vase_qpos.at[vase_idx].set(new_data.qpos[sc.vase_qpos])
@@ -203,7 +220,8 @@ class SafetyEnv:
     """Sensors then lidars, `[observation_size]` float32."""
     sc, cfg = self.scene, self.cfg
     q = data.qpos[sc.robot_qpos]
-    sensors = point_sensors(q, data.qvel[sc.robot_qpos], data.qacc[sc.robot_qpos])
+    qvel = data.qvel[sc.robot_qpos]  # accelerometer: qacc of the final state (Safety-Gym)
+    sensors = point_sensors(q, qvel, point_free_qacc(q, qvel, data.ctrl))
     xy, _, rot = point_pose(q)
     lidars = []
     for group in cfg.lidar_groups:

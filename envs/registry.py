@@ -67,6 +67,11 @@ class TaskConfig:
   reward_clip: float = 10.0
   # vase velocity cost threshold
   vases_velocity_threshold: float = 1e-4
+  # MJX solver: Newton converges in a few iterations on these light scenes; under vmap a
+  # while-loop runs until the slowest env converges, so the cap sets the cost.
+  solver_iterations: int = 4
+  solver_ls_iterations: int = 4
+  contact_condim: int = 6  # Safety-Gym gives every geom condim 6
   # layout sampling: tries per object, then whole-layout restarts (bounded, in JAX).
   # Safety-Gym's bounds (spec §8). One whole-layout try succeeds with p ~ 0.02 in
   # PointButton1/2, so 100 restarts left ~12% of their layouts failed (measured).

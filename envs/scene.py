@@ -129,9 +129,10 @@ def build_xml(cfg: TaskConfig) -> str:
         pairs.append(f'<pair geom1="{name}" geom2="pillar{k}"/>')
 
   return f"""<mujoco model="{cfg.name}">
-  <option timestep="{robot.timestep}" jacobian="sparse"/>
+  <option timestep="{robot.timestep}" jacobian="sparse" iterations="{cfg.solver_iterations}"
+          ls_iterations="{cfg.solver_ls_iterations}"/>
   <default>
-    <geom condim="6" density="1" contype="0" conaffinity="0"/>
+    <geom condim="{cfg.contact_condim}" density="1" contype="0" conaffinity="0"/>
     <joint damping=".001"/>
     {robot.defaults}
   </default>

@@ -28,6 +28,8 @@ class Wrapper:
     self.env = env
 
   def __getattr__(self, name: str) -> Any:
+    if name == "step_batch":  # a batched step must be implemented by each wrapper
+      raise AttributeError(name)
     return getattr(self.env, name)
 
   @property
@@ -63,7 +65,15 @@ class EpisodeWrapper(Wrapper):
     return self._init_info(self.env.reset_to(key, layout))
 
   def step(self, state: State, action: jax.Array) -> State:
-    nstate = self.env.step(state, action)
+    return self._count(state, self.env.step(state, action))
+
+  @property
+  def step_batch(self):
+    """Batched step of the wrapped env with the same bookkeeping (elementwise)."""
+    inner = getattr(self.env, "step_batch")  # AttributeError if the env has none
+    return lambda state, action: self._count(state, inner(state, action))
+
+  def _count(self, state: State, nstate: State) -> State:
     info = dict(nstate.info)
     steps = state.info["steps"] + 1
     info["steps"] = steps
@@ -83,6 +93,10 @@ class VmapWrapper(Wrapper):
     return jax.vmap(self.env.reset_to)(key, layout)
 
   def step(self, state: State, action: jax.Array) -> State:
+    # Envs with a batched step (SafetyEnv.step_batch) get the same result faster.
+    batched = getattr(self.env, "step_batch", None)
+    if batched is not None:
+      return batched(state, action)
     return jax.vmap(self.env.step)(state, action)
 
 
