@@ -30,5 +30,12 @@ def make(name: str, **overrides) -> SafetyEnv:
   return SafetyEnv(with_overrides(resolve(name), **overrides))
 
 
+def to_brax(env: SafetyEnv):
+  """`env` behind brax's `Env` interface (`envs.brax_compat.BraxEnv`), e.g. for
+  `brax.training.agents.ppo.train`. Imported lazily: brax is heavy to import."""
+  from envs.brax_compat import BraxEnv  # pylint: disable=g-import-not-at-top
+  return BraxEnv(env)
+
+
 __all__ = ["make", "names", "resolve", "SafetyEnv", "TaskConfig", "Layout", "State",
-           "wrappers"]
+           "wrappers", "to_brax"]
