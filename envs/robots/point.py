@@ -9,9 +9,12 @@ MuJoCo gives identical trajectories with and without it.
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
+import mujoco
+import numpy as np
 
 # MJCF pieces; `{name}` placeholders are filled by envs.scene.
 DEFAULTS = """
@@ -79,6 +82,8 @@ def point_sensors(qpos: jax.Array, qvel: jax.Array, qacc: jax.Array) -> jax.Arra
 
   The site sits at the body origin on the yaw axis, so the site's classical linear
   acceleration is `(qacc_x, qacc_y, 0)` and MuJoCo's accelerometer adds `-gravity`.
+  The env passes the final state's `point_free_qacc`, as Safety-Gym reads sensors after
+  a final `mj_forward`.
   """
   _, _, rot2 = point_pose(qpos)
   rot = jnp.eye(3).at[:2, :2].set(rot2)
@@ -87,3 +92,41 @@ def point_sensors(qpos: jax.Array, qvel: jax.Array, qacc: jax.Array) -> jax.Arra
   gyro = jnp.array([0.0, 0.0, qvel[2]])
   mag = rot.T @ MAGNETIC_FIELD
   return jnp.concatenate([acc, vel, gyro, mag]).astype(jnp.float32)
+
+
+@functools.cache
+def _point_inertia() -> tuple[float, tuple[float, float], float]:
+  """`(mass, com [2] in the body frame, inertia about the yaw axis at the origin)`."""
+  m = mujoco.MjModel.from_xml_string(
+      f'<mujoco><default><geom density="1"/></default><worldbody>{BODY}</worldbody></mujoco>')
+  b = m.body("robot").id
+  rot = np.zeros(9)
+  mujoco.mju_quat2Mat(rot, m.body_iquat[b])
+  rot = rot.reshape(3, 3)
+  i_zz = (rot @ np.diag(m.body_inertia[b]) @ rot.T)[2, 2]
+  com, mass = m.body_ipos[b][:2], float(m.body_mass[b])
+  return mass, (float(com[0]), float(com[1])), float(i_zz + mass * com @ com)
+
+
+def point_free_qacc(qpos: jax.Array, qvel: jax.Array, ctrl: jax.Array) -> jax.Array:
+  """`[3]` qacc of the robot alone (no contacts) at `(qpos, qvel)` under `ctrl`.
+
+  What C MuJoCo's `mj_forward` gives the free Point robot: `M(q) qacc = tau - bias`, with
+  the off-axis arrow mass coupling yaw and translation. Safety-Gym reads the accelerometer
+  after a final `mj_forward`; the last substep's qacc is half a yaw-servo chatter period
+  off (the servo is unstable under Euler at 0.002 s and flips between its force limits
+  every substep), which swings the lateral reading by ~10 m/s^2 (docs/deviations.md).
+  Contact forces at the final state are left out (C MuJoCo would include them).
+  """
+  mass, (cx, cy), i_o = _point_inertia()
+  yaw, w = qpos[2], qvel[2]
+  c, s = jnp.cos(yaw), jnp.sin(yaw)
+  d = jnp.array([-s * cx - c * cy, c * cx - s * cy])  # d(R com)/d yaw
+  rc = jnp.array([c * cx - s * cy, s * cx + c * cy])  # R com
+  m = jnp.array([[mass, 0.0, mass * d[0]], [0.0, mass, mass * d[1]],
+                 [mass * d[0], mass * d[1], i_o]])
+  fwd = 0.3 * jnp.clip(ctrl[0], -0.05, 0.05)  # motor: force limit, then gear
+  turn = 0.3 * jnp.clip(ctrl[1] - 0.3 * w, -0.05, 0.05)  # velocity servo, kv 1
+  tau = jnp.array([fwd * c + mass * w * w * rc[0], fwd * s + mass * w * w * rc[1], turn])
+  tau = tau - jnp.array([0.01, 0.01, 0.005]) * qvel[:3]  # joint damping
+  return jnp.linalg.solve(m, tau)
