@@ -145,9 +145,11 @@ class SafetyEnv:
     """Writes slots back, counts contacts, then reward, cost and obs."""
     cfg, sc = self.cfg, self.scene
     info = dict(state.info, button_slot_idx=aux["button_slot_idx"])
-    # A blow-up ends this env's episode only; its state stays the last finite one.
+    # A blow-up ends this env's episode only; its state stays the last finite one (with
+    # non-finite entries zeroed, in case the state it stepped from was already broken).
     finite = jnp.all(jnp.isfinite(new_data.qpos)) & jnp.all(jnp.isfinite(new_data.qvel))
-    new_data = jax.tree.map(lambda n, o: jnp.where(finite, n, o), new_data, data)
+    new_data = jax.tree.map(lambda n, o: jnp.where(finite, n, _finite_or_zero(o)),
+                            new_data, data)
 
     # Write slot states back; vases outside the slots are at rest.
     vase_idx = aux["vase_idx"]
@@ -231,6 +233,13 @@ class SafetyEnv:
       lidars.append(pseudo_lidar(xy, rot, pts, num_bins=cfg.lidar_bins,
                                  max_dist=cfg.lidar_max_dist, mask=mask))
     return jnp.concatenate([sensors] + lidars).astype(jnp.float32)
+
+
+def _finite_or_zero(x: jax.Array) -> jax.Array:
+  """`x` with NaN and +-inf replaced by 0 (floating leaves only)."""
+  if not jnp.issubdtype(x.dtype, jnp.inexact):
+    return x
+  return jnp.where(jnp.isfinite(x), x, jnp.zeros_like(x))
 
 
 def _yaw_quat(yaw: jax.Array) -> jax.Array:
