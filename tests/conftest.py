@@ -30,6 +30,8 @@ import pytest
 import envs
 from envs.types import Layout
 
+SHORT_EPISODE = 50  # episode length of the shared wrapped envs (one compile per env)
+NUM_ENVS = 8  # their batch size (another size would retrace)
 FAR = 40.0  # where hand-made layouts park objects a test does not use (beyond lidar range)
 
 
