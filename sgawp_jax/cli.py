@@ -1,0 +1,126 @@
+"""The `sgawp` command: `sgawp <command> [options]`; `sgawp <command> --help` for each.
+
+Commands:
+  train          train SGAWP (task + safety learners) on one env, seeds vmapped
+  rollout        vectorised random-policy rollout: env-steps/s, episode reward and cost
+  bench env      env throughput: env-steps/s, compile time, cores used
+  bench train    end-to-end training throughput, one seed and three seeds vmapped
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from typing import Sequence
+
+import numpy as np
+
+
+def _enable_compile_cache() -> None:
+  """Persistent XLA cache: a second run of the same program skips compilation."""
+  path = os.environ.get("SGAWP_COMPILE_CACHE", os.path.expanduser("~/.cache/sgawp-jax/xla"))
+  if path.lower() in ("", "0", "off", "none"):
+    return
+  # Environment variables, so that worker processes (envs.bench) use the cache too.
+  os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", path)
+  os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "1")
+
+
+def _env_name(name: str) -> str:
+  import envs  # pylint: disable=g-import-not-at-top
+  return envs.resolve(name).name  # ValueError listing the valid names
+
+
+def _summary(values: np.ndarray) -> str:
+  if values.size == 0:
+    return "n/a (no episode finished: raise --steps to >= the episode length, 1000)"
+  return f"{values.mean():.3f} ± {values.std():.3f} over {values.size} episodes"
+
+
+def rollout_main(argv: Sequence[str]) -> None:
+  p = argparse.ArgumentParser(prog="sgawp rollout", description=(
+      "Vectorised random-policy rollout (uniform actions in [-1, 1]) on every core. "
+      "Prints env-steps/s and the episode reward and cost of finished episodes."))
+  p.add_argument("--env", default="PointGoal2", help="env name or Safety-Gymnasium id")
+  p.add_argument("--num-envs", type=int, default=512, help="total envs over all processes")
+  p.add_argument("--steps", type=int, default=1000, help="env steps per env")
+  p.add_argument("--processes", type=int, default=None,
+                 help="worker processes, one pinned per core (default: every core)")
+  p.add_argument("--seed", type=int, default=0)
+  a = p.parse_args(argv)
+  from envs import bench  # pylint: disable=g-import-not-at-top
+  name = _env_name(a.env)
+  res = bench.run_on_cores(name, num_envs=a.num_envs, steps=a.steps, processes=a.processes,
+                           seed=a.seed)
+  print(f"{name}: {res.env_steps} env steps by {len(res.results)} process(es) in "
+        f"{res.wall_s:.1f} s -> {res.steps_per_s:,.0f} env-steps/s "
+        f"(compile {res.compile_s:.1f} s, {res.cores_used:.2f} cores busy)")
+  print(f"episode reward: {_summary(res.episode_returns)}")
+  print(f"episode cost:   {_summary(res.episode_costs)}")
+
+
+def bench_env_main(argv: Sequence[str]) -> None:
+  p = argparse.ArgumentParser(prog="sgawp bench env", description=(
+      "Env throughput of random-action rollouts: env-steps/s, compile time, cores used."))
+  p.add_argument("--env", default=["PointGoal2"], nargs="+",
+                 help="env names; 'all' for every registered env")
+  p.add_argument("--num-envs", type=int, nargs="+", default=[1024],
+                 help="total envs (several values: a scaling sweep)")
+  p.add_argument("--steps", type=int, default=200, help="timed env steps per env")
+  p.add_argument("--processes", type=int, default=None,
+                 help="worker processes, one pinned per core (default: every core)")
+  a = p.parse_args(argv)
+  import envs  # pylint: disable=g-import-not-at-top
+  from envs import bench  # pylint: disable=g-import-not-at-top
+  names = envs.names() if a.env == ["all"] else [_env_name(n) for n in a.env]
+  print(f"{'env':14s} {'num_envs':>8s} {'procs':>5s} {'env-steps/s':>12s} "
+        f"{'compile_s':>9s} {'cores':>5s}")
+  for name in names:
+    for n in a.num_envs:
+      res = bench.run_on_cores(name, num_envs=n, steps=a.steps, processes=a.processes)
+      print(f"{name:14s} {n:8d} {len(res.results):5d} {res.steps_per_s:12,.0f} "
+            f"{res.compile_s:9.1f} {res.cores_used:5.2f}", flush=True)
+
+
+def _train(argv: Sequence[str]) -> None:
+  from sgawp_jax.train_cli import train_main  # pylint: disable=g-import-not-at-top
+  train_main(argv)
+
+
+def _bench_train(argv: Sequence[str]) -> None:
+  from sgawp_jax.train_cli import bench_train_main  # pylint: disable=g-import-not-at-top
+  bench_train_main(argv)
+
+
+COMMANDS = {"train": _train, "rollout": rollout_main}
+BENCH = {"env": bench_env_main, "train": _bench_train}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+  argv = list(sys.argv[1:] if argv is None else argv)
+  if not argv or argv[0] in ("-h", "--help"):
+    print(__doc__)
+    return 0
+  cmd, rest = argv[0], argv[1:]
+  if cmd == "bench":
+    if not rest or rest[0] in ("-h", "--help") or rest[0] not in BENCH:
+      print(__doc__)
+      return 0 if rest and rest[0] in ("-h", "--help") else 2
+    fn, rest = BENCH[rest[0]], rest[1:]
+  elif cmd in COMMANDS:
+    fn = COMMANDS[cmd]
+  else:
+    print(f"sgawp: unknown command {cmd!r}\n{__doc__}", file=sys.stderr)
+    return 2
+  _enable_compile_cache()
+  try:
+    fn(rest)
+  except ValueError as e:  # bad input: a clear message, no traceback
+    print(f"sgawp {cmd}: error: {e}", file=sys.stderr)
+    return 2
+  return 0
+
+
+if __name__ == "__main__":
+  sys.exit(main())
