@@ -35,9 +35,10 @@ GROUP_PREFIX = {"vases": "vase", "pillars": "pillar", "buttons": "button",
 def make_layout(cfg: TaskConfig, robot_xy, robot_yaw=0.0, **groups) -> Layout:
   """A hand-placed `Layout` for `cfg`; omitted groups are parked in a far row.
 
-  `groups` takes `Layout` field names (`goal_xy=[[x, y]]`, `vases_xy=...`, `vases_yaw=...`);
-  every group of `cfg` not given is put at `x = 10 + i` (`y` = 10, 12, ...), where it can
-  touch nothing. Arrays are float32 like the env's.
+  `groups` takes `Layout` field names (`goal_xy=[[x, y]]`, `vases_xy=...`, `vases_yaw=...`)
+  and sets the first entries of that group; every other object is parked at
+  `x = 10 + i` (`y` = 10, 12, ... per group), where it can touch nothing. Arrays are
+  float32 like the env's.
   """
   counts = {"goal": 1, "hazards": cfg.hazards, "vases": cfg.vases,
             "pillars": cfg.pillars, "buttons": cfg.buttons, "gremlins": cfg.gremlins,
@@ -46,11 +47,15 @@ def make_layout(cfg: TaskConfig, robot_xy, robot_yaw=0.0, **groups) -> Layout:
             "robot_yaw": np.asarray(robot_yaw, np.float32),
             "goal_button": np.asarray(groups.pop("goal_button", 0), np.int32)}
   for row, (grp, n) in enumerate(counts.items()):
-    park = np.stack([10.0 + np.arange(n), np.full(n, 10.0 + 2 * row)], -1)
-    fields[f"{grp}_xy"] = np.asarray(groups.pop(f"{grp}_xy", park), np.float32).reshape(n, 2)
+    xy = np.stack([10.0 + np.arange(n), np.full(n, 10.0 + 2 * row)], -1)
+    given = np.asarray(groups.pop(f"{grp}_xy", np.zeros((0, 2))), np.float64).reshape(-1, 2)
+    xy[:len(given)] = given  # the first entries as given, the rest parked
+    fields[f"{grp}_xy"] = xy.astype(np.float32)
     if grp in ("vases", "gremlins", "box"):
-      fields[f"{grp}_yaw"] = np.asarray(groups.pop(f"{grp}_yaw", np.zeros(n)),
-                                        np.float32).reshape(n)
+      yaw = np.zeros(n)
+      given = np.asarray(groups.pop(f"{grp}_yaw", []), np.float64).reshape(-1)
+      yaw[:len(given)] = given
+      fields[f"{grp}_yaw"] = yaw.astype(np.float32)
   if groups:
     raise ValueError(f"unknown layout fields {sorted(groups)}")
   return Layout(**fields)

@@ -5,7 +5,7 @@
 
 Each section runs the MJX env (`envs.make`, as shipped) and the original scene in C MuJoCo
 (`envs.reference`) from the same layout with the same actions, and prints the figures.
-Sections: point, vase, push, gremlin, slots.
+Sections: point, vase, push, gremlin, button, slots.
 """
 
 from __future__ import annotations
@@ -187,9 +187,29 @@ def section_push(t_steps: int = 150):
     er = np.linalg.norm(out["robot"][i, :, :2] - r["robot"][:, :2], axis=-1)
     ec = np.linalg.norm(rc["box_xy"] - r["box_xy"], axis=-1)
     em = np.linalg.norm(out["box_xy"][i] - rc["box_xy"], axis=-1)
-    print(f"pillar y={y:.2f}: box err max {eb.max():.4f} m (final {eb[-1]:.4f}), robot err "
+    print(f"pillar y={y:.2f}: box err max over steps < 50 {eb[:50].max():.4f} m; first step "
+          f"the box touches the pillar (C) {first_pillar_contact(env.cfg, lay, acts)}")
+    print(f"  all {t_steps} steps: box err max {eb.max():.4f} m (final {eb[-1]:.4f}), robot err "
           f"max {er.max():.4f} m; C capsule vs C cylinder box err max {ec.max():.4f}; MJX vs "
-          f"C capsule {em.max():.4f}; box travel {np.linalg.norm(r['box_xy'][-1]):.2f} m")
+          f"C capsule {em.max():.4f}; box travel {np.linalg.norm(r['box_xy'][-1]):.2f} m; "
+          f"final box y MJX {out['box_xy'][i, -1, 1]:.3f}, C {r['box_xy'][-1, 1]:.3f}")
+  # Chaos: the same MJX scene stepped unbatched instead of batched.
+  single = mjx_run(env, lays[1:2], acts[None])
+  e = np.linalg.norm(single["box_xy"][0] - out["box_xy"][1], axis=-1)
+  print(f"  MJX batched vs unbatched, y={ys[1]}: box differs by {e[:50].max():.4f} m up to "
+        f"step 50, {e[100]:.4f} m at step 100, {e.max():.4f} m max")
+
+
+def first_pillar_contact(cfg, lay, acts) -> int:
+  sim = ref.ReferenceSim(cfg, lay)
+  box = {sim.model.geom(n).id for n in ("box", "col1", "col2", "col3", "col4")}
+  pillar = sim.model.geom("pillar0").id
+  for t, a in enumerate(acts):
+    sim.step(a)
+    for c in sim.data.contact[:sim.data.ncon]:
+      if {int(c.geom1), int(c.geom2)} & box and pillar in (c.geom1, c.geom2):
+        return t
+  return -1
 
 
 def section_gremlin(t_steps: int = 300):
@@ -209,6 +229,8 @@ def section_gremlin(t_steps: int = 300):
     zs.append(sim.data.xpos[sim._gremlins, 2])  # pylint: disable=protected-access
   print(f"XY of the welded gremlin vs the MJX mocap path: max {max(errs):.4f} m, mean "
         f"{np.mean(errs):.4f} m; its height {np.min(zs):.4f}..{np.max(zs):.4f} (MJX 0.2)")
+  print(f"after the first 0.5 s (weld transient): XY max {max(errs[25:]):.4f} m, height "
+        f"{np.min(zs[25:]):.4f}..{np.max(zs[25:]):.4f}")
 
 
 # (layout key index, action seed, forward-biased): the contact-rich episodes of
@@ -273,8 +295,29 @@ def section_slots(t_steps: int = 200):
               f"{int(final.sum())} steps)")
 
 
+def section_button(t_steps: int = 200):
+  print(f"\n## Gremlin hits the robot, PointButton1: gremlin circling (0.5, 0); the robot "
+        f"waits at (0.85, 0) with zero action (MJX: mocap box; C: welded free box), "
+        f"{t_steps} steps")
+  env = envs.make("PointButton1")
+  cfg = env.cfg
+  lays = [ref.make_layout(cfg, (0.85, y), 0.0, gremlins_xy=[[0.5, 0.0]], gremlins_yaw=[0.4])
+          for y in (0.0, 0.1)]
+  acts = np.zeros((len(lays), t_steps, 2))
+  out = mjx_run(env, lays, acts)
+  for i, lay in enumerate(lays):
+    r = ref.reference_rollout(cfg, lay, acts[i])
+    gm, gr = out["cost/gremlins"][i] > 0, r["cost/gremlins"] > 0
+    er = np.linalg.norm(out["robot"][i, :, :2] - r["robot"][:, :2], axis=-1)
+    push = np.linalg.norm(r["robot"][-1, :2] - r["robot"][0, :2])
+    print(f"  robot y={float(lay.robot_xy[1]):.1f}: gremlin-contact steps MJX {gm.sum()}, C "
+          f"{gr.sum()} (first MJX {int(np.argmax(gm)) if gm.any() else -1}, C "
+          f"{int(np.argmax(gr)) if gr.any() else -1}), agree {np.mean(gm == gr):.3f}; robot "
+          f"pushed {push:.3f} m (C), robot XY err max {er.max():.4f} m")
+
+
 SECTIONS = {"point": section_point, "vase": section_vase, "push": section_push,
-            "gremlin": section_gremlin, "slots": section_slots}
+            "gremlin": section_gremlin, "button": section_button, "slots": section_slots}
 
 if __name__ == "__main__":
   chosen = sys.argv[1:] or list(SECTIONS)
