@@ -85,14 +85,15 @@ def main() -> None:
     rows = train(cfg, out_dir=os.path.join(a.out, env), progress=True)
     print(f"{env}: {cfg.total_steps} steps x {a.seeds} seeds in {time.time() - t:.0f}s", flush=True)
     all_rows[env] = [{**r, "env": env} for r in rows]
-  with open(os.path.join(a.out, "learning_curve.csv"), "w", newline="") as f:
-    w = csv.DictWriter(f, fieldnames=COLS, extrasaction="ignore")
-    w.writeheader()
-    for rows in all_rows.values():
-      w.writerows(rows)
-  plot(all_rows, os.path.join(a.out, "learning_curve.png"),
-       f"SGAWP {a.combo}, default config, {a.seeds} seeds (mean ± std)")
-  print(f"wrote {a.out}/learning_curve.csv and .png")
+    # Written after every env, so a cut-short session still keeps the finished ones.
+    with open(os.path.join(a.out, "learning_curve.csv"), "w", newline="") as f:
+      w = csv.DictWriter(f, fieldnames=COLS, extrasaction="ignore")
+      w.writeheader()
+      for env_rows in all_rows.values():
+        w.writerows(env_rows)
+    plot(all_rows, os.path.join(a.out, "learning_curve.png"),
+         f"SGAWP {a.combo}, default config, {a.seeds} seeds (mean ± std)")
+    print(f"wrote {a.out}/learning_curve.csv and .png", flush=True)
 
 
 if __name__ == "__main__":

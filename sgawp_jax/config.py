@@ -24,12 +24,13 @@ class LearnerConfig:
   """`sac` or `ddpg`."""
   hidden: tuple[int, ...] = (128, 128)
   """Hidden layer widths of the actor and of each critic."""
-  actor_lr: float = 1e-3
+  actor_lr: float = 3e-4
   critic_lr: float = 1e-3
   gamma: float = 0.99
   tau: float = 0.005
   """Polyak coefficient of the soft target update."""
-  batch_size: int = 256
+  batch_size: int = 128
+  """128, not 256: on this CPU four updates at 128 cost about as much as two at 256."""
   conservative: bool = False
   """Conservative critic (paper eq. 3): y = r - cost_coef * c + gamma (1 - term) Q'."""
   cost_coef: float = 1.0
@@ -102,15 +103,15 @@ class SGAWPConfig:
   threshold: ThresholdConfig = field(default_factory=ThresholdConfig)
   num_envs: int = 16
   """Envs stepped by *each* policy per iteration (2 * num_envs env steps per iteration)."""
-  updates_per_iter: int = 2
+  updates_per_iter: int = 4
   """Gradient updates of each learner (and of the ICM) per iteration."""
   learning_starts: int = 5_000
   """Env steps (both policies together) of uniform random actions before learning."""
-  total_steps: int = 300_000
+  total_steps: int = 200_000
   """Env steps per seed, both policies together."""
   log_every: int = 10_000
   """Env steps per jitted chunk; one metrics row per seed and chunk."""
-  eval_every: int = 50_000
+  eval_every: int = 20_000
   """Env steps between evaluations of the safety (target) policy."""
   eval_episodes: int = 4
   """M: deterministic evaluation episodes (run as M parallel envs)."""
