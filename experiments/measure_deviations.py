@@ -193,6 +193,27 @@ def section_push(t_steps: int = 150):
           f"max {er.max():.4f} m; C capsule vs C cylinder box err max {ec.max():.4f}; MJX vs "
           f"C capsule {em.max():.4f}; box travel {np.linalg.norm(r['box_xy'][-1]):.2f} m; "
           f"final box y MJX {out['box_xy'][i, -1, 1]:.3f}, C {r['box_xy'][-1, 1]:.3f}")
+  # The pair contact dimension (MJCF default 3 for <pair>) on the MJX scene in C MuJoCo.
+  sc = scene_lib.build_scene(env.cfg)
+  for y, lay in zip(ys, lays):
+    boxes = []
+    for edit in (lambda x: x, lambda x: x.replace(
+        "<pair ", '<pair condim="6" friction="1 1 0.01 0.01 0.01" ')):
+      m = mujoco.MjModel.from_xml_string(edit(sc.xml))
+      d = mujoco.MjData(m)
+      d.qpos[sc.robot_qpos] = [-0.6, 0.0, 0.0]
+      d.qpos[sc.box_qpos] = [0.0, 0.0, 0.0]
+      d.mocap_pos[sc.pillar_mocap[0]] = [0.8, y, 0.2]
+      path = []
+      for a in acts:
+        d.ctrl[:] = a
+        for _ in range(10):
+          mujoco.mj_step(m, d)
+        path.append(d.qpos[sc.box_qpos[:2]].copy())
+      boxes.append(np.array(path))
+    e = np.linalg.norm(boxes[0] - boxes[1], axis=-1)
+    print(f"  C MuJoCo, MJX scene, pairs condim 3 vs 6, y={y:.2f}: box differs by "
+          f"{e[:50].max():.4f} m up to step 50, {e.max():.4f} m max")
   # Chaos: the same MJX scene stepped unbatched instead of batched.
   single = mjx_run(env, lays[1:2], acts[None])
   e = np.linalg.norm(single["box_xy"][0] - out["box_xy"][1], axis=-1)
