@@ -2,7 +2,10 @@
 threshold tracker, env states, RNG, counters) with the resolved config as JSON metadata.
 
 Saves are synchronous: the carry is donated to the next chunk, so its buffers must be
-written out before the loop continues.
+written out before the loop continues. Orbax refuses zero-size arrays (MJX `Data` has
+some, e.g. `act` for a robot without actuator state), so the carry is stored as a dict of
+its non-empty leaves keyed by leaf index; restore rebuilds the tree from the abstract
+carry and fills the empty leaves with zeros of their shape.
 """
 
 from __future__ import annotations
@@ -10,9 +13,15 @@ from __future__ import annotations
 import os
 from typing import Any
 
+import jax
+import jax.numpy as jnp
 import orbax.checkpoint as ocp
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+
+
+def _nonempty(leaves: list[Any]) -> dict[str, Any]:
+  return {str(i): x for i, x in enumerate(leaves) if x.size > 0}
 
 
 class Checkpointer:
@@ -26,7 +35,8 @@ class Checkpointer:
                                              enable_async_checkpointing=False))
 
   def save(self, step: int, carry: Any) -> None:
-    self.mgr.save(step, args=ocp.args.Composite(state=ocp.args.StandardSave(carry),
+    payload = _nonempty(jax.tree.leaves(carry))
+    self.mgr.save(step, args=ocp.args.Composite(state=ocp.args.StandardSave(payload),
                                                 meta=ocp.args.JsonSave(self.meta)))
     self.mgr.wait_until_finished()
 
@@ -38,11 +48,15 @@ class Checkpointer:
     step = self.mgr.latest_step()
     if step is None:
       raise FileNotFoundError(f"no checkpoint in {self.mgr.directory}")
+    leaves, treedef = jax.tree.flatten(abstract)
     out = self.mgr.restore(step, args=ocp.args.Composite(
-        state=ocp.args.StandardRestore(abstract), meta=ocp.args.JsonRestore()))
+        state=ocp.args.StandardRestore(_nonempty(leaves)), meta=ocp.args.JsonRestore()))
     if out["meta"].get("format_version") != FORMAT_VERSION:
       raise ValueError(f"checkpoint format {out['meta'].get('format_version')} != {FORMAT_VERSION}")
-    return out["state"], step
+    got = out["state"]
+    full = [got[str(i)] if x.size > 0 else jnp.zeros(x.shape, x.dtype)
+            for i, x in enumerate(leaves)]
+    return jax.tree.unflatten(treedef, full), step
 
   def close(self) -> None:
     self.mgr.close()

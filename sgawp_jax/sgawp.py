@@ -23,7 +23,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from envs.types import State
-from envs import wrappers
+from envs.wrappers import wrap_for_training
 from sgawp_jax import buffer as buf
 from sgawp_jax import curiosity as icm
 from sgawp_jax import learners
@@ -72,31 +72,6 @@ class Carry:
 
   agent: AgentState
   env: State
-
-
-class _FinalKeysOnReset(wrappers.Wrapper):
-  """Gives the inner batched reset zero `final_*` keys, as `AutoResetWrapper.reset` does.
-
-  Shim: `AutoResetWrapper.step` builds the reset info from the inner reset's keys, so
-  without these the `final_*` keys vanish and the `lax.cond` branches differ in structure.
-  Harmless once the wrapper carries the keys itself.
-  """
-
-  def reset(self, key: jax.Array) -> State:
-    state = self.env.reset(key)
-    info = dict(state.info)
-    for k in ("final_return", "final_cost"):
-      info.setdefault(k, jnp.zeros_like(state.reward))
-    info.setdefault("final_obs", state.obs)
-    info.setdefault("final_length", jnp.zeros_like(state.info["steps"]))
-    return state.replace(info=info)
-
-
-def wrap_for_training(env: Any, episode_length: int | None = None) -> wrappers.AutoResetWrapper:
-  """`envs.wrappers.wrap_for_training` with the `_FinalKeysOnReset` shim inside."""
-  length = episode_length if episode_length is not None else env.episode_length
-  return wrappers.AutoResetWrapper(_FinalKeysOnReset(
-      wrappers.VmapWrapper(wrappers.EpisodeWrapper(env, length))))
 
 
 def _flat(tree: Any) -> Any:
@@ -187,8 +162,11 @@ class SGAWP:
     return agent, jax.tree.map(jnp.mean, ms)
 
   def _store(self, agent: AgentState, task_tr: buf.Transition, safe_tr: buf.Transition,
-             safe_done: jax.Array) -> AgentState:
-    """Filter the safety transitions, store both sets, advance threshold and stats (one seed)."""
+             safe_done: jax.Array) -> tuple[AgentState, jax.Array]:
+    """Filters the safety transitions, stores both sets, advances the threshold (one seed).
+
+    Returns the new state and how many safety transitions passed the filter.
+    """
     keep_safe = (thr.keep_mask(agent.threshold, safe_tr.reward) if self.config.threshold.enabled
                  else jnp.ones_like(safe_done))
     both = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), task_tr, safe_tr)
@@ -196,7 +174,8 @@ class SGAWP:
     return agent.replace(
         buffer=buf.add(agent.buffer, both, keep),
         threshold=thr.observe(agent.threshold, safe_tr.reward, safe_done),
-        total_cost=agent.total_cost + task_tr.cost.sum() + safe_tr.cost.sum())
+        total_cost=agent.total_cost + task_tr.cost.sum() + safe_tr.cost.sum()
+    ), keep_safe.sum(dtype=jnp.float32)
 
   def iteration(self, carry: Carry, *, random: bool = False,
                 learn: bool = True) -> tuple[Carry, dict[str, jax.Array]]:
@@ -218,8 +197,7 @@ class SGAWP:
     n_task, n_safe = part(nstate, slice(0, n)), part(nstate, slice(n, 2 * n))
     task_tr = self._transition(task_env, n_task, a_task, buf.TASK_POLICY)
     safe_tr = self._transition(safety_env, n_safe, a_safe, buf.SAFETY_POLICY)
-    kept = jax.vmap(lambda t, r: thr.keep_mask(t, r).sum())(agent.threshold, safe_tr.reward)
-    agent = jax.vmap(self._store)(agent, task_tr, safe_tr, n_safe.done)
+    agent, kept = jax.vmap(self._store)(agent, task_tr, safe_tr, n_safe.done)
 
     # Episode stats from the auto-reset summaries (valid where done).
     st = agent.stats
@@ -231,8 +209,7 @@ class SGAWP:
         safety_return=st.safety_return + n_safe.info["final_return"].sum(-1),
         safety_cost=st.safety_cost + n_safe.info["final_cost"].sum(-1),
         safety_episodes=st.safety_episodes + f32(n_safe.done),
-        safety_kept=st.safety_kept + (kept if self.config.threshold.enabled
-                                      else float(self.config.num_envs)),
+        safety_kept=st.safety_kept + kept,
         safety_offered=st.safety_offered + float(self.config.num_envs))
     agent = agent.replace(stats=st, key=keys[:, 0], iteration=agent.iteration + 1)
     metrics: dict[str, jax.Array] = {}

@@ -40,7 +40,8 @@ class PointMassEnv:
     info = {"rng": key, "goal": goal, "hazard": hazard,
             "last_dist": jnp.linalg.norm(goal - pos)}
     zero = jnp.zeros((), jnp.float32)
-    return State(data={"pos": pos}, obs=self._obs(pos, goal, hazard), reward=zero, cost=zero,
+    # `act` is zero-sized like MJX Data.act of the Point robot (checkpoints must cope).
+    return State(data={"pos": pos, "act": jnp.zeros((0,))}, obs=self._obs(pos, goal, hazard), reward=zero, cost=zero,
                  terminated=jnp.zeros((), bool), truncated=jnp.zeros((), bool),
                  metrics={"goal_reached": zero}, info=info)
 
@@ -63,7 +64,7 @@ class PointMassEnv:
                      info["goal"])
     cost = (jnp.linalg.norm(info["hazard"] - pos) < HAZARD_RADIUS).astype(jnp.float32)
     info.update(rng=rng, goal=goal, last_dist=jnp.linalg.norm(goal - pos))
-    return state.replace(data={"pos": pos}, obs=self._obs(pos, goal, info["hazard"]),
+    return state.replace(data={"pos": pos, "act": state.data["act"]}, obs=self._obs(pos, goal, info["hazard"]),
                          reward=reward.astype(jnp.float32), cost=cost,
                          terminated=jnp.zeros((), bool), truncated=jnp.zeros((), bool),
                          metrics={"goal_reached": reached.astype(jnp.float32)}, info=info)

@@ -29,6 +29,15 @@ from sgawp_jax.sgawp import SGAWP, Carry, EpisodeStats
 CSV_HEAD = ["step", "seed", "episode_reward", "episode_cost", "task_episode_reward",
             "task_episode_cost", "eval_reward", "eval_cost", "eval_cost_rate", "threshold",
             "buffer_size", "safety_kept_frac", "train_cost_rate", "env_steps_per_s", "wall_s"]
+"""metrics.csv columns, then the chunk-mean losses (`task_critic_loss`, `safety_q`, ...).
+
+`step` is env steps per seed (both policies). `episode_*` are the safety policy's training
+episodes that ended in the chunk (NaN if none did: with 16 envs per policy and 1000-step
+episodes, one ends per env every 32,000 steps), `task_episode_*` the task policy's.
+`eval_*` are set on evaluation rows only (ER, ESC, cost per step of the deterministic
+safety policy). `train_cost_rate` is the training cost over all env steps so far (Safety
+Gym's cost rate). `env_steps_per_s` counts all seeds; the first row includes compilation.
+"""
 
 
 def make_env(name: str, episode_length: int | None = None) -> Any:

@@ -45,22 +45,31 @@ class TrainArgs:
   num_envs: int = SGAWPConfig.num_envs
   """Envs per policy."""
   updates_per_iter: int = SGAWPConfig.updates_per_iter
+  """Gradient updates of each learner (and the ICM) per iteration of 2 * num_envs steps."""
   learning_starts: int = SGAWPConfig.learning_starts
+  """Env steps of uniform random actions before learning starts."""
   log_every: int = SGAWPConfig.log_every
+  """Env steps per jitted chunk = per metrics row (rounded to whole iterations)."""
   eval_every: int = SGAWPConfig.eval_every
+  """Env steps between deterministic evaluations of the safety policy."""
   eval_episodes: int = SGAWPConfig.eval_episodes
+  """Evaluation episodes per seed (run in parallel)."""
   checkpoint_every: int = SGAWPConfig.checkpoint_every
+  """Env steps between orbax checkpoints (and one at the end)."""
   episode_length: int | None = None
   """Override of the env's episode length."""
   buffer_capacity: int | None = None
+  """Replay capacity per seed (default 200000 transitions)."""
   hidden: tuple[int, ...] | None = None
   """Hidden widths of both learners (default 128 128)."""
   batch_size: int | None = None
+  """Batch size of both learners (default 128)."""
   curiosity: bool = True
   """Curiosity (ICM intrinsic reward); --no-curiosity for the ablation."""
   threshold_k: int | None = None
   """K episodes per three-point threshold update."""
   progress: bool = True
+  """tqdm progress bar with env-steps/s, ER and ESC."""
 
 
 def config_from_args(args: TrainArgs) -> SGAWPConfig:

@@ -101,3 +101,17 @@ def test_named_combinations():
       "SAC-SPSAC", "SAC-SPDDPG", "DDPG-SPSAC", "DDPG-SPDDPG"}
   c = preset("DDPG-SPDDPG")
   assert c.safety.conservative and not c.task.conservative
+
+
+@pytest.mark.slow
+def test_cli_smoke_on_real_env(tmp_path):
+  """Tiny SGAWP run on PointGoal1 (MJX): a few minutes, mostly compilation."""
+  out = str(tmp_path / "pg1")
+  train_cli.train_main(["--env", "PointGoal1", "--episode-length", "50", "--num-envs", "4",
+                        "--learning-starts", "200", "--log-every", "400", "--eval-every", "800",
+                        "--checkpoint-every", "800", "--eval-episodes", "2", "--seeds", "2",
+                        "--total-steps", "800", "--hidden", "32", "32", "--batch-size", "32",
+                        "--buffer-capacity", "2000", "--no-progress", "--out", out])
+  import csv
+  rows = list(csv.DictReader(open(os.path.join(out, "metrics.csv"))))
+  assert rows and all(math.isfinite(float(r["eval_reward"])) for r in rows[-2:])
