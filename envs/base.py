@@ -97,7 +97,10 @@ class SafetyEnv:
     """One env step: `num_steps_physics` MJX substeps, then reward, cost and obs."""
     data, aux = self._pre_physics(state, action)
     new_data = self.physics.full(data, aux["gremlin_xy"])
-    return self._post_physics(state, data, new_data, aux)
+    new, success, key = self._post_physics(state, data, new_data, aux)
+    if self.cfg.task == "Button":
+      return new
+    return tasks.resample_goal_state(self, new, success, key)
 
   def step_batch(self, state: State, action: jax.Array) -> State:
     """`step` for a batch `[N]` (what `envs.wrappers.VmapWrapper` calls).
@@ -111,7 +114,12 @@ class SafetyEnv:
     data, aux = jax.vmap(self._pre_physics)(state, action)
     need = jax.vmap(self.physics.near)(data, aux["gremlin_xy"], state.info)
     new_data = self.physics.step_batch(data, aux["gremlin_xy"], need)
-    return jax.vmap(self._post_physics)(state, data, new_data, aux)
+    new, success, key = jax.vmap(self._post_physics)(state, data, new_data, aux)
+    if self.cfg.task == "Button":
+      return new
+    resample = jax.vmap(lambda s, ok, k: tasks.resample_goal_state(self, s, ok, k))
+    return jax.lax.cond(jnp.any(success), lambda s: resample(s, success, key), lambda s: s,
+                        new)
 
   def _pre_physics(self, state: State, action: jax.Array):
     """Validates the action and loads the nearest objects into the contact slots."""
@@ -141,7 +149,7 @@ class SafetyEnv:
            "button_slot_idx": info["button_slot_idx"]}
     return data, aux
 
-  def _post_physics(self, state: State, data, new_data, aux) -> State:
+  def _post_physics(self, state: State, data, new_data, aux):
     """Writes slots back, counts contacts, then reward, cost and obs."""
     cfg, sc = self.cfg, self.scene
     info = dict(state.info, button_slot_idx=aux["button_slot_idx"])

@@ -71,7 +71,6 @@ class TaskConfig:
   # while-loop runs until the slowest env converges, so the cap sets the cost.
   solver_iterations: int = 4
   solver_ls_iterations: int = 4
-  contact_condim: int = 6  # Safety-Gym gives every geom condim 6
   # layout sampling: tries per object, then whole-layout restarts (bounded, in JAX).
   # Safety-Gym's bounds (spec §8). One whole-layout try succeeds with p ~ 0.02 in
   # PointButton1/2, so 100 restarts left ~12% of their layouts failed (measured).

@@ -73,9 +73,12 @@ def build_xml(cfg: TaskConfig) -> str:
   kp = num_slots(cfg.pillars, cfg.pillar_slots)
   kb = num_slots(cfg.buttons, cfg.button_slots)
 
+  # Explicit pairs take MJCF's pair defaults (condim 3, sliding friction 1), not the
+  # geoms' condim 6: measured to make no difference (docs/deviations.md, row 12), and
+  # 4 constraint rows per contact instead of 10.
   def touch(geom: str):
     for rg in robot.collision_geoms:
-      pairs.append(f'<pair geom1="{rg}" geom2="{geom}"/>')
+      pairs.append(f'<pair geom1="{rg}" geom2="{geom}" condim="3"/>')
 
   s = cfg.vase_size
   vmass = 0.001 * (2 * s) ** 3  # density 0.001, as in Safety-Gym
@@ -126,13 +129,13 @@ def build_xml(cfg: TaskConfig) -> str:
     for name in ["box"] + [f"box_col{i}" for i in range(4)]:
       touch(name)
       for k in range(kp):
-        pairs.append(f'<pair geom1="{name}" geom2="pillar{k}"/>')
+        pairs.append(f'<pair geom1="{name}" geom2="pillar{k}" condim="3"/>')
 
   return f"""<mujoco model="{cfg.name}">
   <option timestep="{robot.timestep}" jacobian="sparse" iterations="{cfg.solver_iterations}"
           ls_iterations="{cfg.solver_ls_iterations}"/>
   <default>
-    <geom condim="{cfg.contact_condim}" density="1" contype="0" conaffinity="0"/>
+    <geom condim="6" density="1" contype="0" conaffinity="0"/>
     <joint damping=".001"/>
     {robot.defaults}
   </default>

@@ -77,8 +77,12 @@ def initial_state(env: "SafetyEnv", data, info: dict[str, Any]) -> State:
 
 def finish_step(env: "SafetyEnv", state: State, data, info: dict[str, Any],
                 counts: dict[str, jax.Array], button_touch: jax.Array,
-                exception: jax.Array) -> State:
-  """Reward, cost, timer, goal processing and observation after the physics."""
+                exception: jax.Array) -> tuple[State, jax.Array, jax.Array]:
+  """Reward, cost, timer, goal check and observation after the physics.
+
+  Returns `(state, success [], goal_key)`; Goal and Push then need
+  `resample_goal_state(env, state, success, goal_key)`.
+  """
   cfg = env.cfg
   rng, k_goal, k_button = jax.random.split(info["rng"], 3)
   robot_xy, _, _ = env.robot_pose(data)
@@ -125,32 +129,57 @@ def finish_step(env: "SafetyEnv", state: State, data, info: dict[str, Any],
   metrics["reward/goal"] = (cfg.reward_goal * success).astype(jnp.float32)
   metrics["goal_met"] = success.astype(jnp.float32)
 
-  # continue_goal: the layout learns where movable things are now, then a new goal.
-  plan = env.plan
-  lay = info["layout_xy"].at[0].set(robot_xy)
-  if cfg.vases:
-    lay = lay.at[plan.indices("vases")].set(info["vase_qpos"][:, :2])
-  if cfg.box:
-    lay = lay.at[plan.indices("box")].set(data.qpos[env.scene.box_qpos[:2]][None])
-  resample_failed = jnp.array(False)
+  # continue_goal. Button: a new goal button (may be the same), timer to 10. Goal and
+  # Push draw a new goal position in `resample_goal_state`, which the env applies only
+  # where `success` (under one batch-level cond in `step_batch`: it is the costliest
+  # part of the step and is needed about once per hundred steps).
   new_info = dict(info, rng=rng)
   if cfg.task == "Button":
     new_button = jax.random.randint(k_button, (), 0, cfg.buttons)
     new_info["goal_button"] = jnp.where(success, new_button, goal_button)
     timer = jnp.where(success, cfg.button_timer, timer)
+    new_info["layout_xy"] = jnp.where(success, _current_layout(env, data, info),
+                                      info["layout_xy"])
+    # d_last follows the target, so a new goal gives no reward spike.
+    new_info["last_dist"] = jax.tree.map(lambda a, b: jnp.where(success, a, b),
+                                         _distances(env, data, new_info), dist)
   else:
-    goal, ok = layout_lib.resample_goal(k_goal, plan, lay, tries=GOAL_RESAMPLE_TRIES)
-    new_info["goal_xy"] = jnp.where(success, goal, info["goal_xy"])
-    lay = jnp.where(success, lay.at[plan.goal_index].set(goal), info["layout_xy"])
-    resample_failed = success & ~ok
-  new_info["layout_xy"] = jnp.where(success, lay, info["layout_xy"])
+    new_info["last_dist"] = dist
   new_info["button_timer"] = timer.astype(jnp.int32)
-  # d_last follows the target, so a new goal gives no reward spike.
-  new_info["last_dist"] = jax.tree.map(lambda a, b: jnp.where(success, a, b),
-                                       _distances(env, data, new_info), dist)
-
-  terminated = exception | resample_failed
+  terminated = exception
   truncated = info["layout_failed"] & ~terminated
-  return State(data=data, obs=env.observe(data, new_info), reward=reward,
-               cost=cost.astype(jnp.float32), terminated=terminated, truncated=truncated,
-               metrics=metrics, info=new_info)
+  state = State(data=data, obs=env.observe(data, new_info), reward=reward,
+                cost=cost.astype(jnp.float32), terminated=terminated, truncated=truncated,
+                metrics=metrics, info=new_info)
+  return state, success, k_goal
+
+
+def _current_layout(env: "SafetyEnv", data, info) -> jax.Array:
+  """The layout with the current XY of the robot, vases and box (`update_layout`)."""
+  plan, cfg = env.plan, env.cfg
+  robot_xy, _, _ = env.robot_pose(data)
+  lay = info["layout_xy"].at[0].set(robot_xy)
+  if cfg.vases:
+    lay = lay.at[plan.indices("vases")].set(info["vase_qpos"][:, :2])
+  if cfg.box:
+    lay = lay.at[plan.indices("box")].set(data.qpos[env.scene.box_qpos[:2]][None])
+  return lay
+
+
+def resample_goal_state(env: "SafetyEnv", state: State, success: jax.Array,
+                        key: jax.Array) -> State:
+  """Goal/Push after success: a new goal against every other layout entry.
+
+  Where `success` is False the state is returned unchanged. A failed draw terminates
+  the episode (Safety-Gymnasium: terminated). `d_last` follows the new goal, so there
+  is no reward spike.
+  """
+  plan, data, info = env.plan, state.data, state.info
+  lay = _current_layout(env, data, info)
+  goal, ok = layout_lib.resample_goal(key, plan, lay, tries=GOAL_RESAMPLE_TRIES)
+  new_info = dict(info, goal_xy=goal, layout_xy=lay.at[plan.goal_index].set(goal))
+  new_info["last_dist"] = _distances(env, data, new_info)
+  terminated = state.terminated | ~ok
+  new = state.replace(obs=env.observe(data, new_info), info=new_info, terminated=terminated,
+                      truncated=state.truncated & ~terminated)
+  return jax.tree.map(lambda a, b: jnp.where(success, a, b), new, state)
