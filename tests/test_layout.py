@@ -123,12 +123,16 @@ def test_failed_layout_truncates_the_episode(envcache):
   """A failed resample at reset truncates (does not terminate) the episode."""
   # A robot keepout of 1 m in extents of 1 m pins the robot to the centre, and no goal
   # in [-0.695, 0.695]^2 is 1.305 m from it.
-  c = envcache.get("PointGoal0", robot_keepout=1.0)
+  failing = envcache.env("PointGoal0", robot_keepout=1.0)
+  c = envcache.get("PointGoal0")  # same shapes: its compiled step takes the state
   with _Timeout(180):
-    state = c.reset(jax.random.PRNGKey(0))
+    state = jax.jit(failing.reset)(jax.random.PRNGKey(0))
     assert bool(state.info["layout_failed"])
     # (Not on the goal, which would be a success whose resample fails: a termination.)
     assert float(jnp.linalg.norm(state.info["goal_xy"])) > c.env.cfg.goal_size
     nxt = c.step(state, jnp.zeros(c.env.action_size))
   assert bool(nxt.truncated) and not bool(nxt.terminated)
   assert bool(jnp.all(jnp.isfinite(nxt.obs)))
+  # A good layout does not truncate.
+  good = c.step(c.reset(jax.random.PRNGKey(0)), jnp.zeros(c.env.action_size))
+  assert not bool(good.truncated) and not bool(good.info["layout_failed"])

@@ -159,9 +159,14 @@ def test_point_env_truncates_and_resets_with_final_obs(env_name, envcache):
   np.testing.assert_array_equal(state.info["final_length"], SHORT_EPISODE)
   np.testing.assert_allclose(state.info["final_return"], ret, atol=1e-5)
   np.testing.assert_allclose(state.info["final_cost"], cost, atol=1e-6)
-  # Standing still, the terminal obs equals the obs before it (same pose, same layout);
-  # the new episode starts from a fresh layout and pose.
-  np.testing.assert_allclose(state.info["final_obs"], prev.obs, atol=1e-5)
+  # Standing still, the terminal obs equals the obs before it (same pose, same layout;
+  # only the gremlins move); the new episode starts from a fresh layout and pose.
+  keep = np.ones(c.env.observation_size, bool)
+  if "gremlins_lidar" in c.env.observation_layout():
+    lo, hi = c.env.observation_layout()["gremlins_lidar"]
+    keep[lo:hi] = False
+  np.testing.assert_allclose(np.asarray(state.info["final_obs"])[:, keep],
+                             np.asarray(prev.obs)[:, keep], atol=1e-5)
   assert not np.allclose(np.asarray(state.obs), np.asarray(prev.obs))
   assert np.all(np.linalg.norm(np.asarray(state.data.qpos[:, :2]) - robot0, axis=-1) > 1e-3)
   assert np.all(np.linalg.norm(np.asarray(state.info["goal_xy"]) - goal0, axis=-1) > 1e-3)
