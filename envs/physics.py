@@ -115,10 +115,10 @@ class Physics:
       data: batched `mjx.Data` `[N]`, slots loaded and `ctrl` set.
       gremlin_xy: `[N, Kg, 2]`.
       need: `[N]` bool from `near`.
-      chunk: envs per full-scene call (default `ceil(N / 8)`).
+      chunk: envs per full-scene call (default `ceil(N / 32)`, measured best at N=512).
     """
     n = need.shape[0]
-    m = int(chunk or max(1, -(-n // 8)))
+    m = int(chunk or max(1, -(-n // 32)))
     out = jax.vmap(self.light)(data)
     # Near envs first, in index order; padding entries point past the end (dropped).
     order = jnp.argsort(~need, stable=True)
