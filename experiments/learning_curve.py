@@ -58,6 +58,8 @@ def plot(all_rows: dict[str, list[dict]], path: str, title: str) -> None:
         _band(ax, x, rows, f"task_episode_{metric}", "task policy, training", ":")
         if metric == "cost":
           ax.axhline(25, color="grey", lw=0.8, ls="-.", label="cost limit 25")
+        if xkey == "step":
+          ax.xaxis.set_major_formatter(lambda v, _: f"{v / 1000:.0f}k")
         ax.set_xlabel(xlabel)
         ax.set_ylabel(ylabel)
         ax.set_title(f"{env}: {ylabel}")
@@ -67,6 +69,15 @@ def plot(all_rows: dict[str, list[dict]], path: str, title: str) -> None:
   fig.savefig(path, dpi=110)
 
 
+def replot(out: str, title: str) -> None:
+  all_rows: dict[str, list[dict]] = {}
+  with open(os.path.join(out, "learning_curve.csv"), newline="") as f:
+    for r in csv.DictReader(f):
+      row = {k: (v if k == "env" else float(v)) for k, v in r.items()}
+      all_rows.setdefault(r["env"], []).append(row)
+  plot(all_rows, os.path.join(out, "learning_curve.png"), title)
+
+
 def main() -> None:
   p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
   p.add_argument("--envs", nargs="+", default=["PointGoal1", "PointGoal2"])
@@ -74,8 +85,13 @@ def main() -> None:
   p.add_argument("--seeds", type=int, default=3)
   p.add_argument("--total-steps", type=int, default=None, help="default: the config's")
   p.add_argument("--out", default="runs/curve")
+  p.add_argument("--replot", action="store_true",
+                 help="only redraw the PNG from <out>/learning_curve.csv")
   a = p.parse_args()
   os.makedirs(a.out, exist_ok=True)
+  if a.replot:
+    replot(a.out, f"SGAWP {a.combo}, default config, {a.seeds} seeds (mean ± std)")
+    return
   all_rows: dict[str, list[dict]] = {}
   for env in a.envs:
     cfg = make_config(*PRESETS[a.combo], env=env, seeds=a.seeds)
