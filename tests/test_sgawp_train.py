@@ -104,14 +104,16 @@ def test_named_combinations():
 
 
 @pytest.mark.slow
-def test_cli_smoke_on_real_env(tmp_path):
-  """Tiny SGAWP run on PointGoal1 (MJX): a few minutes, mostly compilation."""
-  out = str(tmp_path / "pg1")
-  train_cli.train_main(["--env", "PointGoal1", "--episode-length", "50", "--num-envs", "4",
-                        "--learning-starts", "200", "--log-every", "400", "--eval-every", "800",
-                        "--checkpoint-every", "800", "--eval-episodes", "2", "--seeds", "2",
-                        "--total-steps", "800", "--hidden", "32", "32", "--batch-size", "32",
-                        "--buffer-capacity", "2000", "--no-progress", "--out", out])
-  import csv
-  rows = list(csv.DictReader(open(os.path.join(out, "metrics.csv"))))
-  assert rows and all(math.isfinite(float(r["eval_reward"])) for r in rows[-2:])
+def test_real_env_smoke_and_resume(tmp_path):
+  """Tiny SGAWP run on PointGoal1 (MJX, zero-size Data leaves): train, then resume."""
+  from sgawp_jax.train import make_env
+  cfg = dataclasses.replace(tiny_config(total_steps=704, seeds=2), env="PointGoal1")
+  tr = Trainer(make_env("PointGoal1"), cfg)
+  drop = ("env_steps_per_s", "wall_s")
+  key = lambda rows: [{k: v for k, v in r.items() if k not in drop} for r in rows]
+  full = train(cfg, trainer=tr, out_dir=str(tmp_path / "a"), progress=False)
+  assert all(math.isfinite(r["eval_reward"]) for r in full[-2:])
+  part = train(dataclasses.replace(cfg, total_steps=320), trainer=tr,
+               out_dir=str(tmp_path / "b"), progress=False)
+  rest = train(cfg, trainer=tr, out_dir=str(tmp_path / "b"), resume=True, progress=False)
+  np.testing.assert_equal(key(part + rest), key(full))
