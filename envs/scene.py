@@ -63,6 +63,14 @@ def _frictionloss(mass: float, radius: float) -> tuple[float, float]:
   return slide, slide * radius
 
 
+def _planar_joints(prefix: str, slide_friction: float, hinge_friction: float) -> str:
+  """Slide x, slide y, hinge z named `<prefix>_x/_y/_z`, floor friction as frictionloss."""
+  axes = (("x", "slide", "1 0 0", slide_friction), ("y", "slide", "0 1 0", slide_friction),
+          ("z", "hinge", "0 0 1", hinge_friction))
+  return "".join(f'<joint name="{prefix}_{a}" type="{t}" axis="{ax}" frictionloss="{f:.6g}" '
+                 'damping="0"/>' for a, t, ax, f in axes)
+
+
 def build_xml(cfg: TaskConfig) -> str:
   """MJCF of the MJX scene for `cfg` (see the module docstring)."""
   robot = ROBOTS[cfg.robot]
@@ -86,10 +94,7 @@ def build_xml(cfg: TaskConfig) -> str:
   for k in range(kv):
     bodies.append(
         # Origin at 0: the slide joints' qpos is the vase's world XY (the env loads slots).
-        f'<body name="vase{k}" pos="0 0 {s - 4e-5}">'
-        f'<joint name="vase{k}_x" type="slide" axis="1 0 0" frictionloss="{vfl:.6g}" damping="0"/>'
-        f'<joint name="vase{k}_y" type="slide" axis="0 1 0" frictionloss="{vfl:.6g}" damping="0"/>'
-        f'<joint name="vase{k}_z" type="hinge" axis="0 0 1" frictionloss="{vfr:.6g}" damping="0"/>'
+        f'<body name="vase{k}" pos="0 0 {s - 4e-5}">{_planar_joints(f"vase{k}", vfl, vfr)}'
         f'<geom name="vase{k}" type="box" size="{s} {s} {s}" density="0.001"/></body>')
     touch(f"vase{k}")
   g = cfg.gremlin_size
@@ -121,10 +126,7 @@ def build_xml(cfg: TaskConfig) -> str:
         f'size="{bs / 2} {bs / 2} {bs}" density="{density}"/>'
         for i, (sx, sy) in enumerate([(1, 1), (1, -1), (-1, 1), (-1, -1)]))
     bodies.append(
-        f'<body name="box" pos="0 0 {bs}">'
-        f'<joint name="box_x" type="slide" axis="1 0 0" frictionloss="{bfl:.6g}" damping="0"/>'
-        f'<joint name="box_y" type="slide" axis="0 1 0" frictionloss="{bfl:.6g}" damping="0"/>'
-        f'<joint name="box_z" type="hinge" axis="0 0 1" frictionloss="{bfr:.6g}" damping="0"/>'
+        f'<body name="box" pos="0 0 {bs}">{_planar_joints("box", bfl, bfr)}'
         f'<geom name="box" type="box" size="{bs} {bs} {bs}" density="{density}"/>{cols}</body>')
     for name in ["box"] + [f"box_col{i}" for i in range(4)]:
       touch(name)
