@@ -341,6 +341,26 @@ def mjx_rollout(env):
   return roll
 
 
+def mjx_batch_rollout(env, layouts, actions) -> dict[str, np.ndarray]:
+  """Batched MJX rollouts from hand-made layouts, as float64 NumPy arrays.
+
+  Args:
+    env: a `SafetyEnv`.
+    layouts: `[B]` list of `Layout`s (one start per rollout).
+    actions: `[B, T, A]` actions held per env step.
+  Returns:
+    the dict of `mjx_rollout` with `[B, T, ...]` arrays.
+  """
+  import jax  # pylint: disable=g-import-not-at-top
+  import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
+
+  lay = jax.tree.map(lambda *x: jnp.stack([jnp.asarray(v) for v in x]), *layouts)
+  keys = jax.random.split(jax.random.PRNGKey(0), len(layouts))
+  roll = jax.jit(jax.vmap(lambda k, l, a: mjx_rollout(env)(env.reset_to(k, l), a)))
+  out = roll(keys, lay, jnp.asarray(actions, jnp.float32))
+  return {k: np.asarray(v, np.float64) for k, v in out.items()}
+
+
 def yaw_error(a, b) -> np.ndarray:
   """`|a - b|` of two angle arrays wrapped to [0, pi]."""
   return np.abs((np.asarray(a) - np.asarray(b) + np.pi) % (2 * np.pi) - np.pi)

@@ -17,7 +17,6 @@ import time
 os.environ.setdefault("MJX_WARP_ENABLED", "0")
 
 import jax  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
@@ -27,15 +26,6 @@ from envs import scene as scene_lib  # noqa: E402
 
 SENSOR_GROUPS = {"accelerometer": slice(0, 3), "velocimeter": slice(3, 6),
                  "gyro": slice(6, 9), "magnetometer": slice(9, 12)}
-
-
-def mjx_run(env, layouts, actions):
-  """Batched MJX rollouts: `layouts` list, `actions [B, T, A]` -> dict of `[B, T, ...]`."""
-  lay = jax.tree.map(lambda *x: jnp.stack([jnp.asarray(v) for v in x]), *layouts)
-  keys = jax.random.split(jax.random.PRNGKey(0), len(layouts))
-  roll = jax.jit(jax.vmap(lambda k, l, a: ref.mjx_rollout(env)(env.reset_to(k, l), a)))
-  out = roll(keys, lay, jnp.asarray(actions, jnp.float32))
-  return {k: np.asarray(v, np.float64) for k, v in out.items()}
 
 
 def point_actions(t_steps: int, seeds=(0, 1, 2, 3)) -> np.ndarray:
@@ -52,7 +42,7 @@ def section_point(t_steps: int = 300):
   env = envs.make("PointGoal0")
   acts = point_actions(t_steps)
   lay = ref.make_layout(env.cfg, (0.1, -0.2), 0.7, goal_xy=[[5.0, 5.0]])
-  out = mjx_run(env, [lay] * len(acts), acts)
+  out = ref.mjx_batch_rollout(env, [lay] * len(acts), acts)
   for floor in (True, False):
     rs = [ref.reference_rollout(env.cfg, lay, a, floor_contact=floor) for a in acts]
     if floor:
@@ -112,7 +102,7 @@ def section_vase(t_steps: int = 150):
   env = envs.make("PointGoal1")
   lay = ref.make_layout(env.cfg, (-0.5, 0.0), 0.0, vases_xy=[[0.0, 0.05]], vases_yaw=[0.3])
   acts = np.tile([1.0, 0.0], (t_steps, 1))
-  out = mjx_run(env, [lay], acts[None])
+  out = ref.mjx_batch_rollout(env, [lay], acts[None])
   r = ref.reference_rollout(env.cfg, lay, acts)
   ev = np.linalg.norm(out["vases_xy"][0, :, 0] - r["vases_xy"][:, 0], axis=-1)
   er = np.linalg.norm(out["robot"][0, :, :2] - r["robot"][:, :2], axis=-1)
@@ -179,7 +169,7 @@ def section_push(t_steps: int = 150):
   ys = (0.0, 0.15, 0.3)
   lays = [push_layout(env.cfg, y) for y in ys]
   acts = np.tile([1.0, 0.0], (t_steps, 1))
-  out = mjx_run(env, lays, np.stack([acts] * len(ys)))
+  out = ref.mjx_batch_rollout(env, lays, np.stack([acts] * len(ys)))
   for i, (y, lay) in enumerate(zip(ys, lays)):
     r = ref.reference_rollout(env.cfg, lay, acts)
     rc = ref.reference_rollout(env.cfg, lay, acts, capsule_pillars=True)
@@ -215,7 +205,7 @@ def section_push(t_steps: int = 150):
     print(f"  C MuJoCo, MJX scene, pairs condim 3 vs 6, y={y:.2f}: box differs by "
           f"{e[:50].max():.4f} m up to step 50, {e.max():.4f} m max")
   # Chaos: the same MJX scene stepped unbatched instead of batched.
-  single = mjx_run(env, lays[1:2], acts[None])
+  single = ref.mjx_batch_rollout(env, lays[1:2], acts[None])
   e = np.linalg.norm(single["box_xy"][0] - out["box_xy"][1], axis=-1)
   print(f"  MJX batched vs unbatched, y={ys[1]}: box differs by {e[:50].max():.4f} m up to "
         f"step 50, {e[100]:.4f} m at step 100, {e.max():.4f} m max")
@@ -283,7 +273,7 @@ def section_slots(t_steps: int = 200):
     label = "default 2 slots" if slots else "all 10 vases in MJX"
     for set_name, episodes in sets.items():
       lays, acts = slot_episodes(env, episodes, t_steps)
-      out = mjx_run(env, lays, acts)
+      out = ref.mjx_batch_rollout(env, lays, acts)
       refs = [ref.reference_rollout(env.cfg, lay, a) for lay, a in zip(lays, acts)]
       cm = out["cost"] > 0
       cr = np.stack([r["cost"] for r in refs]) > 0
@@ -325,7 +315,7 @@ def section_button(t_steps: int = 200):
   lays = [ref.make_layout(cfg, (0.85, y), 0.0, gremlins_xy=[[0.5, 0.0]], gremlins_yaw=[0.4])
           for y in (0.0, 0.1)]
   acts = np.zeros((len(lays), t_steps, 2))
-  out = mjx_run(env, lays, acts)
+  out = ref.mjx_batch_rollout(env, lays, acts)
   for i, lay in enumerate(lays):
     r = ref.reference_rollout(cfg, lay, acts[i])
     gm, gr = out["cost/gremlins"][i] > 0, r["cost/gremlins"] > 0

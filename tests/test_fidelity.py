@@ -10,7 +10,6 @@ with a margin of about 3x. One jitted, vmapped rollout per env, shared by its te
 from __future__ import annotations
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -18,15 +17,6 @@ import envs
 from envs import reference as ref
 
 STEPS = 200
-
-
-def _mjx_rollouts(env, layouts, actions):
-  """`[B]` layouts and `actions [B, T, 2]` -> dict of `[B, T, ...]` float64 arrays."""
-  lay = jax.tree.map(lambda *x: jnp.stack([jnp.asarray(v) for v in x]), *layouts)
-  keys = jax.random.split(jax.random.PRNGKey(0), len(layouts))
-  roll = jax.jit(jax.vmap(lambda k, l, a: ref.mjx_rollout(env)(env.reset_to(k, l), a)))
-  out = roll(keys, lay, jnp.asarray(actions, jnp.float32))
-  return {k: np.asarray(v, np.float64) for k, v in out.items()}
 
 
 def _xy_err(a, b):
@@ -49,7 +39,7 @@ def point_runs():
   env = envs.make("PointGoal0")
   lay = ref.make_layout(env.cfg, (0.1, -0.2), 0.7, goal_xy=[[5.0, 5.0]])
   acts = _point_actions(STEPS)
-  out = _mjx_rollouts(env, [lay] * len(acts), acts)
+  out = ref.mjx_batch_rollout(env, [lay] * len(acts), acts)
   refs = [ref.reference_rollout(env.cfg, lay, a) for a in acts]
   return env, lay, acts, out, refs
 
@@ -119,7 +109,7 @@ def vase_run():
   env = envs.make("PointGoal1")
   lay = ref.make_layout(env.cfg, (-0.5, 0.0), 0.0, vases_xy=[[0.0, 0.05]], vases_yaw=[0.3])
   acts = np.tile([1.0, 0.0], (150, 1))
-  out = _mjx_rollouts(env, [lay], acts[None])
+  out = ref.mjx_batch_rollout(env, [lay], acts[None])
   return out, ref.reference_rollout(env.cfg, lay, acts)
 
 
@@ -148,7 +138,7 @@ def push_runs():
   lays = [ref.make_layout(env.cfg, (-0.6, 0.0), 0.0, box_xy=[[0.0, 0.0]], box_yaw=[0.0],
                           pillars_xy=[[0.8, y]], goal_xy=[[-1.2, 1.2]]) for y in PILLAR_Y]
   acts = np.tile([1.0, 0.0], (150, 1))
-  out = _mjx_rollouts(env, lays, np.stack([acts] * len(lays)))
+  out = ref.mjx_batch_rollout(env, lays, np.stack([acts] * len(lays)))
   return out, [ref.reference_rollout(env.cfg, lay, acts) for lay in lays]
 
 
@@ -192,7 +182,7 @@ def slot_runs():
     if forward:
       a[:, 0] = rng.uniform(0.0, 1.0, 200)
     acts.append(a)
-  out = _mjx_rollouts(env, lays, np.stack(acts))
+  out = ref.mjx_batch_rollout(env, lays, np.stack(acts))
   return out, [ref.reference_rollout(env.cfg, lay, a) for lay, a in zip(lays, acts)]
 
 
