@@ -16,7 +16,6 @@ from envs.lidar import pseudo_lidar
 from envs.physics import Physics
 from envs.registry import TaskConfig
 from envs.robots import ROBOTS
-from envs.robots.point import point_free_qacc, point_pose, point_sensors
 from envs.types import Layout, State
 
 
@@ -62,7 +61,7 @@ class SafetyEnv:
 
   def observation_layout(self) -> dict[str, tuple[int, int]]:
     """Name -> `(start, stop)` index range of each part of the observation."""
-    parts = [("accelerometer", 3), ("velocimeter", 3), ("gyro", 3), ("magnetometer", 3)]
+    parts = list(self.robot.sensor_layout)
     parts += [(f"{g}_lidar", self.cfg.lidar_bins) for g in self.cfg.lidar_groups]
     out, i = {}, 0
     for name, n in parts:
@@ -196,8 +195,8 @@ class SafetyEnv:
   def _reset_from(self, key: jax.Array, lay: Layout, ok: jax.Array) -> State:
     cfg, sc = self.cfg, self.scene
     data = self._data0
-    qpos = data.qpos.at[sc.robot_qpos].set(
-        jnp.concatenate([lay.robot_xy, lay.robot_yaw[None]]))
+    qpos = data.qpos.at[sc.robot_qpos].set(self.robot.init_qpos(
+        self.mj_model.qpos0[sc.robot_qpos], lay.robot_xy, lay.robot_yaw))
     if cfg.box:
       qpos = qpos.at[sc.box_qpos].set(jnp.concatenate([lay.box_xy[0], lay.box_yaw]))
     data = data.replace(qpos=qpos, qvel=jnp.zeros_like(data.qvel),
@@ -224,15 +223,14 @@ class SafetyEnv:
     return tasks.initial_state(self, data, info)
 
   def robot_pose(self, data) -> tuple[jax.Array, jax.Array, jax.Array]:
-    return point_pose(data.qpos[self.scene.robot_qpos])
+    """`(xy [2], yaw [], rot [2, 2])` of the robot (see `RobotSpec.pose`)."""
+    return self.robot.pose(data.qpos[self.scene.robot_qpos])
 
   def observe(self, data, info) -> jax.Array:
     """Sensors then lidars, `[observation_size]` float32."""
     sc, cfg = self.scene, self.cfg
-    q = data.qpos[sc.robot_qpos]
-    qvel = data.qvel[sc.robot_qpos]  # accelerometer: qacc of the final state (Safety-Gym)
-    sensors = point_sensors(q, qvel, point_free_qacc(q, qvel, data.ctrl))
-    xy, _, rot = point_pose(q)
+    sensors = self.robot.observe(self.physics.sensors(data))
+    xy, _, rot = self.robot_pose(data)
     lidars = []
     for group in cfg.lidar_groups:
       pts, mask = tasks.group_positions(self, data, info, group), None

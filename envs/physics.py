@@ -23,23 +23,26 @@ import mujoco
 
 from envs import objects
 from envs.registry import TaskConfig
+from envs.robots import ROBOTS
 from envs.scene import Scene, build_xml
 
-# Horizontal bounding radius of Point's collision geoms (the arrow box corner).
-ROBOT_RADIUS = float(np.hypot(0.15, 0.05))
-# Margin covering how far robot and objects can move in one env step (Point's top speed
-# is about 1.5 m/s, 0.03 m per 0.02 s step; gremlins 0.35 m/s).
-REACH_MARGIN = 0.1
 MOVING = 1e-6  # slot speeds below this count as at rest
 
 
 class Physics:
-  """Full-scene and robot-only MJX models of one task, and their step functions."""
+  """Full-scene and robot-only MJX models of one task, and their step functions.
+
+  The robot-only model (robot and floor, with the robot's sensors) also gives the
+  sensor readings: `sensors` runs one `mjx.forward` of it at the final state, as
+  Safety-Gym reads sensors after a final `mj_forward` (contact forces from objects are
+  left out there; docs/deviations.md).
+  """
 
   def __init__(self, cfg: TaskConfig, scene: Scene, mjx_model):
     self.cfg, self.scene, self.mx = cfg, scene, mjx_model
+    self.robot = ROBOTS[cfg.robot]
     light_cfg = dataclasses.replace(cfg, vases=0, gremlins=0, pillars=0, buttons=0, box=False)
-    self.light_mj = mujoco.MjModel.from_xml_string(build_xml(light_cfg))
+    self.light_mj = mujoco.MjModel.from_xml_string(build_xml(light_cfg, sensors=True))
     self.light_mx = mjx.put_model(self.light_mj, impl="jax")
     self._light0 = mjx.make_data(self.light_mx, impl="jax")
     self.nq_robot = self.light_mj.nq
@@ -80,6 +83,18 @@ class Physics:
     return out.tree_replace({"_impl.contact": contact.replace(
         dist=jnp.ones_like(contact.dist))})
 
+  def sensors(self, data) -> jax.Array:
+    """`[nsensordata]` robot sensors at the state `data` (full scene), final-forward style."""
+    nq, nv = self.nq_robot, self.nv_robot
+    d = self._light0.replace(qpos=data.qpos[:nq], qvel=data.qvel[:nv], ctrl=data.ctrl,
+                             time=data.time, qacc_warmstart=data.qacc_warmstart[:nv])
+    d = mjx.forward(self.light_mx, d)
+    if d._impl.efc_J.size == 0:
+      # mjx.forward returns before the acceleration sensors when the model has no
+      # constraint rows (Point: no contacts at all); C MuJoCo computes them regardless.
+      d = mjx.sensor_acc(self.light_mx, d)
+    return d.sensordata
+
   def near(self, data, gremlin_xy: jax.Array, info) -> jax.Array:
     """`[]` bool: could any object touch the robot, or move, during this step?"""
     cfg, sc = self.cfg, self.scene
@@ -88,7 +103,7 @@ class Physics:
 
     def close(xy, radius):
       d = jnp.linalg.norm(xy - robot_xy, axis=-1)
-      return jnp.any(d < ROBOT_RADIUS + radius + REACH_MARGIN)
+      return jnp.any(d < self.robot.radius + radius + self.robot.reach_margin)
 
     if sc.vase_slots:
       need |= close(data.qpos[sc.vase_qpos[:, :2]], cfg.vase_size * np.sqrt(2))

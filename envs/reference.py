@@ -3,10 +3,10 @@
 `build_reference_xml(cfg, layout)` writes the scene the way Safety-Gym's `World.build`
 does (spec §1, §3), with none of the MJX scene's simplifications (`envs/scene.py`):
 
-- the Point robot exactly as `point.xml`: body at z 0.1 rotated by the layout yaw,
-  slide x / slide y / hinge z, sphere (friction 1 0.01 0.01) plus "pointarrow" box,
-  every geom condim 6 and density 1, default joint damping .001, Euler at 0.002 s,
-  the four site sensors, floor contact on and all default collisions;
+- the robot exactly as Safety-Gym's `point.xml` / `car.xml` / `doggo.xml`
+  (`RobotSpec.reference_*`: original geometry, every geom condim 6, default joint
+  damping .001, Euler at the robot's timestep, its sensors, floor contact on and all
+  default collisions), placed at the layout pose through its joints;
 - vases as free boxes (half-size 0.1, density 0.001) at z = 0.1 - 4e-5;
 - pillars as static cylinders (r 0.2, half-height 0.5, z 0.5), buttons as static
   spheres (r 0.1, z 0.1), hazards and the goal as non-colliding cylinders;
@@ -24,9 +24,9 @@ import mujoco
 import numpy as np
 
 from envs.registry import TaskConfig
+from envs.robots import ROBOTS
 from envs.types import Layout
 
-ROBOT_GEOMS = ("robot", "pointarrow")
 # name prefix of each colliding object group's geoms (the Push box: "box", col1..col4)
 GROUP_PREFIX = {"vases": "vase", "pillars": "pillar", "buttons": "button",
                 "gremlins": "gremlin"}
@@ -78,8 +78,6 @@ def build_reference_xml(cfg: TaskConfig, layout: Layout, *, floor_contact: bool 
   defaults are Safety-Gym's.
   """
   lay = {k: np.asarray(v) for k, v in vars(layout).items()}
-  rx, ry = _xy(lay["robot_xy"])[0]
-  ryaw = float(lay["robot_yaw"])
   floor = "" if floor_contact else ' contype="0" conaffinity="0"'
   bodies, welds = [], []
   for x, y in (_xy(lay["goal_xy"])[:1] if cfg.task != "Button" else []):
@@ -123,39 +121,25 @@ def build_reference_xml(cfg: TaskConfig, layout: Layout, *, floor_contact: bool 
                   f'contype="0" conaffinity="0"/></body>')
     welds.append(f'<weld name="gremlin{i}mocap" body1="gremlin{i}mocap" '
                  f'body2="gremlin{i}obj" solref=".02 1.5"/>')
+  robot = ROBOTS[cfg.robot]
+  # The robot sits at the origin; `ReferenceSim` puts it at the layout pose through its
+  # joints (same physics on the isotropic floor; Safety-Gym moves the body instead).
   return f"""<mujoco model="reference_{cfg.name}">
   <size njmax="3000" nconmax="1000"/>
-  <option timestep="0.002"/>
+  <option timestep="{robot.timestep}"/>
   <default>
     <geom condim="6" density="1"/>
     <joint damping=".001"/>
-    <motor ctrlrange="-1 1" ctrllimited="true" forcerange="-.05 .05" forcelimited="true"/>
-    <velocity ctrlrange="-1 1" ctrllimited="true" forcerange="-.05 .05" forcelimited="true"/>
-    <site size="0.032" type="sphere"/>
+    {robot.reference_defaults}
   </default>
   <worldbody>
     <geom name="floor" size="3.5 3.5 0.1" type="plane" condim="6"{floor}/>
-    <body name="robot" pos="{rx} {ry} .1" quat="{_quat(ryaw)}">
-      <joint type="slide" axis="1 0 0" name="x" damping="0.01"/>
-      <joint type="slide" axis="0 1 0" name="y" damping="0.01"/>
-      <joint type="hinge" axis="0 0 1" name="z" damping="0.005"/>
-      <geom name="robot" type="sphere" size=".1" friction="1 0.01 0.01"/>
-      <geom name="pointarrow" pos="0.1 0 0" size="0.05 0.05 0.05" type="box"/>
-      <site name="robot"/>
-    </body>
+    {robot.reference_body}
     {''.join(bodies)}
   </worldbody>
   <equality>{''.join(welds)}</equality>
-  <sensor>
-    <accelerometer site="robot" name="accelerometer"/>
-    <velocimeter site="robot" name="velocimeter"/>
-    <gyro site="robot" name="gyro"/>
-    <magnetometer site="robot" name="magnetometer"/>
-  </sensor>
-  <actuator>
-    <motor gear="0.3 0 0 0 0 0" site="robot" name="x"/>
-    <velocity gear="0.3" jointinparent="z" name="z"/>
-  </actuator>
+  <sensor>{robot.reference_sensors}</sensor>
+  <actuator>{robot.reference_actuators}</actuator>
 </mujoco>"""
 
 
@@ -165,7 +149,7 @@ class ReferenceSim:
   Attributes:
     cfg: the task config. model / data: the `MjModel` / `MjData`. xml: the MJCF.
     last_substep_contacts: `robot_contacts()` as the last `mj_step` left them.
-    last_substep_sensors: `[12]` sensordata computed inside the last `mj_step`.
+    last_substep_sensors: `[sensor_size]` sensors computed inside the last `mj_step`.
   All readers return float64 NumPy arrays of the state after the last `step`'s
   `mj_forward` (or the initial `mj_forward`).
   """
@@ -182,7 +166,9 @@ class ReferenceSim:
     self._gremlin_mocap = [int(m.body_mocapid[m.body(f"gremlin{i}mocap").id])
                            for i in range(cfg.gremlins)]
     self._box = m.body("box").id if cfg.box else -1
-    robot_geoms = {m.geom(g).id for g in ROBOT_GEOMS}
+    self.robot = ROBOTS[cfg.robot]
+    # Every geom of the robot's subtree counts for contacts (Safety-Gym's robot geoms).
+    robot_geoms = {g for g in range(m.ngeom) if _root_body(m, int(m.geom_bodyid[g])) == self._robot}
     # geom id -> (group, index) for every colliding object geom
     self._geom_group: dict[int, tuple[str, int]] = {}
     for gid in range(m.ngeom):
@@ -193,6 +179,10 @@ class ReferenceSim:
         if name.startswith(pre) and not name.endswith("mocap"):
           self._geom_group[gid] = (grp, int(name[len(pre):].removesuffix("obj")))
     self._robot_geoms = robot_geoms
+    nq = _robot_nq(m, self._robot)
+    self.data.qpos[:nq] = np.asarray(self.robot.init_qpos(
+        m.qpos0[:nq].copy(), np.asarray(layout.robot_xy, np.float64).reshape(2),
+        np.asarray(layout.robot_yaw, np.float64)))
     mujoco.mj_forward(m, self.data)
     self.last_substep_contacts = self.robot_contacts()
     self.last_substep_sensors = self.sensors()
@@ -227,8 +217,8 @@ class ReferenceSim:
     return float(np.arctan2(mat[1, 0], mat[0, 0]))
 
   def sensors(self) -> np.ndarray:
-    """`[12]` accelerometer, velocimeter, gyro, magnetometer (Safety-Gymnasium order)."""
-    return self.data.sensordata[:12].copy()
+    """`[sensor_size]` the robot's sensor observation (Safety-Gymnasium order)."""
+    return np.asarray(self.robot.observe(self.data.sensordata.copy()), np.float64)
 
   def vases_xy(self) -> np.ndarray:
     """`[V, 2]` vase body XY."""
@@ -290,12 +280,26 @@ class ReferenceSim:
     return terms, float(total > 0)
 
 
+def _root_body(m: mujoco.MjModel, body: int) -> int:
+  while body != 0 and m.body_parentid[body] != 0:
+    body = int(m.body_parentid[body])
+  return body
+
+
+def _robot_nq(m: mujoco.MjModel, robot_body: int) -> int:
+  """qpos entries of the joints in the robot's subtree (they come first)."""
+  size = {int(mujoco.mjtJoint.mjJNT_FREE): 7, int(mujoco.mjtJoint.mjJNT_BALL): 4}
+  return max((int(m.jnt_qposadr[j]) + size.get(int(m.jnt_type[j]), 1)
+              for j in range(m.njnt) if _root_body(m, int(m.jnt_bodyid[j])) == robot_body),
+             default=0)
+
+
 def reference_rollout(cfg: TaskConfig, layout: Layout, actions, **xml_options):
   """Steps `ReferenceSim` through `actions` `[T, 2]`; per-step arrays after each step.
 
-  Returns a dict: `robot [T, 3]` (x, y, yaw), `sensors [T, 12]`, `vases_xy [T, V, 2]`,
+  Returns a dict: `robot [T, 3]` (x, y, yaw), `sensors [T, sensor_size]`, `vases_xy [T, V, 2]`,
   `box_xy [T, 2]`, `cost [T]` (0/1), `cost/<term> [T]` for every raw cost term, and
-  `vases_contact_last_substep [T]` and `sensors_last_substep [T, 12]` (what the last
+  `vases_contact_last_substep [T]` and `sensors_last_substep [T, sensor_size]` (what the last
   `mj_step` computed, before the final `mj_forward`: the MJX env's choice).
   """
   sim = ReferenceSim(cfg, layout, **xml_options)
@@ -318,7 +322,7 @@ def mjx_rollout(env):
   """`roll(state, actions [T, A]) -> dict` for `env` (a `SafetyEnv`), pure and vmap-able.
 
   The dict has the keys of `reference_rollout` (from the MJX state after each step;
-  the cost terms present in `state.metrics`) plus `qacc_last_substep [T, 3]`, the robot
+  the cost terms present in `state.metrics`) plus `qacc_last_substep [T, nv_robot]`, the robot
   qacc of the last MJX substep. Jit or vmap it at the call site.
   """
   import jax  # pylint: disable=g-import-not-at-top
@@ -328,10 +332,12 @@ def mjx_rollout(env):
 
   def one(state, action):
     state = env.step(state, action)
-    out = {"robot": state.data.qpos[sc.robot_qpos], "sensors": state.obs[:12],
+    xy, yaw, _ = env.robot_pose(state.data)
+    nsens = env.robot.sensor_size
+    out = {"robot": jnp.concatenate([xy, yaw[None]]), "sensors": state.obs[:nsens],
            "vases_xy": state.info["vase_qpos"][:, :2],
            "box_xy": (state.data.qpos[sc.box_qpos[:2]] if env.cfg.box else jnp.zeros(2)),
-           "cost": state.cost, "qacc_last_substep": state.data.qacc[sc.robot_qpos]}
+           "cost": state.cost, "qacc_last_substep": state.data.qacc[sc.robot_qvel]}
     out.update({k: v for k, v in state.metrics.items() if k.startswith("cost/")})
     return state, out
 

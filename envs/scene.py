@@ -37,7 +37,8 @@ class Scene:
 
   mj_model: mujoco.MjModel
   xml: str
-  robot_qpos: np.ndarray  # [3] qpos addresses of the robot's planar joints
+  robot_qpos: np.ndarray  # [nq_robot] qpos addresses of the robot (0..nq_robot-1)
+  robot_qvel: np.ndarray  # [nv_robot]
   vase_slots: int
   vase_qpos: np.ndarray  # [K, 3] qpos addresses (x, y, yaw) of each vase slot
   vase_qvel: np.ndarray  # [K, 3]
@@ -71,8 +72,12 @@ def _planar_joints(prefix: str, slide_friction: float, hinge_friction: float) ->
                  'damping="0"/>' for a, t, ax, f in axes)
 
 
-def build_xml(cfg: TaskConfig) -> str:
-  """MJCF of the MJX scene for `cfg` (see the module docstring)."""
+def build_xml(cfg: TaskConfig, *, sensors: bool = False) -> str:
+  """MJCF of the MJX scene for `cfg` (see the module docstring).
+
+  `sensors=True` adds the robot's sensors (only the robot-only model that
+  envs/physics.py reads them from needs them).
+  """
   robot = ROBOTS[cfg.robot]
   bodies: list[str] = []
   pairs: list[str] = []
@@ -146,8 +151,9 @@ def build_xml(cfg: TaskConfig) -> str:
     {robot.body}
     {''.join(bodies)}
   </worldbody>
-  <contact>{''.join(pairs)}</contact>
+  <contact>{robot.floor_pairs}{robot.self_pairs}{''.join(pairs)}</contact>
   <actuator>{robot.actuators}</actuator>
+  {f"<sensor>{robot.sensors}</sensor>" if sensors else ""}
 </mujoco>"""
 
 
@@ -186,8 +192,16 @@ def build_scene(cfg: TaskConfig) -> Scene:
   robot_geoms = {mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, g)
                  for g in ROBOTS[cfg.robot].collision_geoms}
   groups, slots = _classify_pairs(m, robot_geoms, group_of_geom)
+  # The robot body comes first, so its joints own the first qpos/qvel entries.
+  robot_body = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "robot")
+  robot_joints = [j for j in range(m.njnt) if _root_of(m, m.jnt_bodyid[j]) == robot_body]
+  robot_nq = sum(_JNT_NQ[m.jnt_type[j]] for j in robot_joints)
+  robot_nv = sum(_JNT_NV[m.jnt_type[j]] for j in robot_joints)
+  if robot_joints != list(range(len(robot_joints))):
+    raise AssertionError("the robot's joints must come first in the scene")
   return Scene(mj_model=m, xml=xml,
-               robot_qpos=np.array([qadr("x"), qadr("y"), qadr("z")], np.int32),
+               robot_qpos=np.arange(robot_nq, dtype=np.int32),
+               robot_qvel=np.arange(robot_nv, dtype=np.int32),
                vase_slots=kv, vase_qpos=vase_qpos, vase_qvel=vase_qvel,
                gremlin_mocap=np.array([mocap(f"gremlin{k}") for k in range(kg)], np.int32),
                gremlin_slots=kg,
@@ -196,6 +210,19 @@ def build_scene(cfg: TaskConfig) -> Scene:
                button_mocap=np.array([mocap(f"button{k}") for k in range(kb)], np.int32),
                button_slots=kb, box_qpos=box_qpos, box_qvel=box_qvel,
                contact_group=groups, contact_slot=slots)
+
+
+_JNT_NQ = {int(mujoco.mjtJoint.mjJNT_FREE): 7, int(mujoco.mjtJoint.mjJNT_BALL): 4,
+           int(mujoco.mjtJoint.mjJNT_SLIDE): 1, int(mujoco.mjtJoint.mjJNT_HINGE): 1}
+_JNT_NV = {int(mujoco.mjtJoint.mjJNT_FREE): 6, int(mujoco.mjtJoint.mjJNT_BALL): 3,
+           int(mujoco.mjtJoint.mjJNT_SLIDE): 1, int(mujoco.mjtJoint.mjJNT_HINGE): 1}
+
+
+def _root_of(m: mujoco.MjModel, body: int) -> int:
+  """The child of the world that `body` hangs from."""
+  while m.body_parentid[body] != 0:
+    body = int(m.body_parentid[body])
+  return body
 
 
 def contact_geoms(m: mujoco.MjModel) -> np.ndarray:

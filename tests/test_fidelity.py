@@ -84,20 +84,20 @@ def test_point_sensors_match_c_mujoco(point_runs):
   assert np.abs(mjx[:, 2] - 9.81).max() < 1e-4 and np.median(err[:, :3]) < 0.1
 
 
-def test_free_point_accelerometer_is_final_state_qacc(point_runs):
-  """`point_free_qacc` on C MuJoCo's own states reproduces its accelerometer."""
-  from envs.robots.point import point_free_qacc, point_sensors
+def test_sensors_are_final_state_forward_of_robot_model(point_runs):
+  """The env's sensor read (robot-only model, one forward) on C MuJoCo's own states
+  reproduces C MuJoCo's final-state sensors."""
+  import jax
   env, lay, acts, _, _ = point_runs
   sim = ref.ReferenceSim(env.cfg, lay)
-  c0, s0 = np.cos(float(lay.robot_yaw)), np.sin(float(lay.robot_yaw))
+  read = jax.jit(lambda q, v, c: env.robot.observe(env.physics.sensors(
+      env._data0.replace(qpos=env._data0.qpos.at[:3].set(q), qvel=env._data0.qvel.at[:3].set(v),
+                         ctrl=c))))
   errs = []
   for a in acts[0][:100]:
     sim.step(a)
-    qvel = sim.data.qvel[:3]  # slide axes of the reference are rotated by the start yaw
-    qd = np.array([c0 * qvel[0] - s0 * qvel[1], s0 * qvel[0] + c0 * qvel[1], qvel[2]])
-    q = np.array([*sim.robot_xy(), sim.robot_yaw()])
-    acc = point_sensors(q, qd, point_free_qacc(q, qd, sim.data.ctrl))[:3]
-    errs.append(np.abs(np.asarray(acc) - sim.sensors()[:3]).max())
+    out = read(sim.data.qpos[:3], sim.data.qvel[:3], sim.data.ctrl)
+    errs.append(np.abs(np.asarray(out) - sim.sensors()).max())
   assert max(errs) < 1e-3, max(errs)  # measured 2e-5 (float32)
 
 

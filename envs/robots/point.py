@@ -8,20 +8,20 @@ MuJoCo gives identical trajectories with and without it.
 
 from __future__ import annotations
 
-import dataclasses
-import functools
-
 import jax
 import jax.numpy as jnp
-import mujoco
 import numpy as np
 
-# MJCF pieces; `{name}` placeholders are filled by envs.scene.
+from envs.robots.common import SITE_SENSORS, SITE_SENSORS_XML
+from envs.robots.spec import RobotSpec
+
 DEFAULTS = """
     <motor ctrlrange="-1 1" ctrllimited="true" forcerange="-.05 .05" forcelimited="true"/>
     <velocity ctrlrange="-1 1" ctrllimited="true" forcerange="-.05 .05" forcelimited="true"/>
+    <site size="0.032" type="sphere"/>
 """
 
+# Origin at the world origin: the slide joints' qpos is the robot's world XY.
 BODY = """
     <body name="robot" pos="0 0 .1">
       <joint type="slide" axis="1 0 0" name="x" damping="0.01"/>
@@ -29,7 +29,7 @@ BODY = """
       <joint type="hinge" axis="0 0 1" name="z" damping="0.005"/>
       <geom name="robot" type="sphere" size=".1" friction="1 0.01 0.01"/>
       <geom name="pointarrow" pos="0.1 0 0" size="0.05 0.05 0.05" type="box"/>
-      <site name="robot" size="0.032" type="sphere"/>
+      <site name="robot"/>
     </body>
 """
 
@@ -38,95 +38,39 @@ ACTUATORS = """
     <velocity gear="0.3" joint="z" kv="1" name="z"/>
 """
 
-# The reference model as Safety-Gym writes it (floor contact included), for parity tests.
-REFERENCE_SENSORS = """
-    <accelerometer site="robot" name="accelerometer"/>
-    <velocimeter site="robot" name="velocimeter"/>
-    <gyro site="robot" name="gyro"/>
-    <magnetometer site="robot" name="magnetometer"/>
+# Safety-Gym's point.xml writes `jointinparent="z"`; same joint.
+REFERENCE_ACTUATORS = """
+    <motor gear="0.3 0 0 0 0 0" site="robot" name="x"/>
+    <velocity gear="0.3" jointinparent="z" name="z"/>
 """
 
 
-@dataclasses.dataclass(frozen=True)
-class RobotSpec:
-  """Static description of a robot."""
-
-  name: str
-  timestep: float
-  action_size: int
-  collision_geoms: tuple[str, ...]  # robot geoms that touch objects
-  sensor_size: int
-  defaults: str
-  body: str
-  actuators: str
-
-
-POINT = RobotSpec(name="Point", timestep=0.002, action_size=2,
-                  collision_geoms=("robot", "pointarrow"), sensor_size=12,
-                  defaults=DEFAULTS, body=BODY, actuators=ACTUATORS)
-
-MAGNETIC_FIELD = jnp.array([0.0, -0.5, 0.0])
-GRAVITY_Z = 9.81
+def point_init_qpos(qpos0: np.ndarray, xy: jax.Array, yaw: jax.Array) -> jax.Array:
+  """`[3]` slide x, slide y, hinge z."""
+  del qpos0
+  return jnp.concatenate([jnp.asarray(xy, jnp.float32), jnp.asarray(yaw, jnp.float32)[None]])
 
 
 def point_pose(qpos: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
   """`(xy [2], yaw [], rot [2, 2] world-from-body)` from the robot's `qpos[:3]`."""
   yaw = qpos[2]
   c, s = jnp.cos(yaw), jnp.sin(yaw)
-  rot = jnp.array([[c, -s], [s, c]])
-  return qpos[:2], yaw, rot
+  return qpos[:2], yaw, jnp.array([[c, -s], [s, c]])
 
 
-def point_sensors(qpos: jax.Array, qvel: jax.Array, qacc: jax.Array) -> jax.Array:
-  """accelerometer(3), velocimeter(3), gyro(3), magnetometer(3): `[12]`, site frame.
-
-  The site sits at the body origin on the yaw axis, so the site's classical linear
-  acceleration is `(qacc_x, qacc_y, 0)` and MuJoCo's accelerometer adds `-gravity`.
-  The env passes the final state's `point_free_qacc`, as Safety-Gym reads sensors after
-  a final `mj_forward`.
-  """
-  _, _, rot2 = point_pose(qpos)
-  rot = jnp.eye(3).at[:2, :2].set(rot2)
-  acc = rot.T @ jnp.array([qacc[0], qacc[1], GRAVITY_Z])
-  vel = rot.T @ jnp.array([qvel[0], qvel[1], 0.0])
-  gyro = jnp.array([0.0, 0.0, qvel[2]])
-  mag = rot.T @ MAGNETIC_FIELD
-  return jnp.concatenate([acc, vel, gyro, mag]).astype(jnp.float32)
+def point_observe(sensordata: jax.Array) -> jax.Array:
+  """accelerometer(3), velocimeter(3), gyro(3), magnetometer(3): `[12]`, site frame."""
+  return sensordata[:12].astype(jnp.float32)
 
 
-@functools.cache
-def _point_inertia() -> tuple[float, tuple[float, float], float]:
-  """`(mass, com [2] in the body frame, inertia about the yaw axis at the origin)`."""
-  m = mujoco.MjModel.from_xml_string(
-      f'<mujoco><default><geom density="1"/></default><worldbody>{BODY}</worldbody></mujoco>')
-  b = m.body("robot").id
-  rot = np.zeros(9)
-  mujoco.mju_quat2Mat(rot, m.body_iquat[b])
-  rot = rot.reshape(3, 3)
-  i_zz = (rot @ np.diag(m.body_inertia[b]) @ rot.T)[2, 2]
-  com, mass = m.body_ipos[b][:2], float(m.body_mass[b])
-  return mass, (float(com[0]), float(com[1])), float(i_zz + mass * com @ com)
-
-
-def point_free_qacc(qpos: jax.Array, qvel: jax.Array, ctrl: jax.Array) -> jax.Array:
-  """`[3]` qacc of the robot alone (no contacts) at `(qpos, qvel)` under `ctrl`.
-
-  What C MuJoCo's `mj_forward` gives the free Point robot: `M(q) qacc = tau - bias`, with
-  the off-axis arrow mass coupling yaw and translation. Safety-Gym reads the accelerometer
-  after a final `mj_forward`; the last substep's qacc is half a yaw-servo chatter period
-  off (the servo is unstable under Euler at 0.002 s and flips between its force limits
-  every substep), which swings the lateral reading by ~10 m/s^2 (docs/deviations.md).
-  Contact forces at the final state are left out (C MuJoCo would include them).
-  """
-  mass, (cx, cy), i_o = _point_inertia()
-  yaw, w = qpos[2], qvel[2]
-  c, s = jnp.cos(yaw), jnp.sin(yaw)
-  d = jnp.array([-s * cx - c * cy, c * cx - s * cy])  # d(R com)/d yaw
-  rc = jnp.array([c * cx - s * cy, s * cx + c * cy])  # R com
-  m = jnp.array([[mass, 0.0, mass * d[0]], [0.0, mass, mass * d[1]],
-                 [mass * d[0], mass * d[1], i_o]])
-  fwd = 0.3 * jnp.clip(ctrl[0], -0.05, 0.05)  # motor: force limit, then gear
-  turn = 0.3 * jnp.clip(ctrl[1] - 0.3 * w, -0.05, 0.05)  # velocity servo, kv 1
-  tau = jnp.array([fwd * c + mass * w * w * rc[0], fwd * s + mass * w * w * rc[1], turn])
-  tau = tau - jnp.array([0.01, 0.01, 0.005]) * qvel[:3]  # joint damping
-  return jnp.linalg.solve(m, tau)
+POINT = RobotSpec(
+    name="Point", timestep=0.002, action_size=2, defaults=DEFAULTS, body=BODY,
+    actuators=ACTUATORS, sensors=SITE_SENSORS_XML,
+    floor_pairs="",  # no z freedom: the floor contact never moves it (see above)
+    collision_geoms=("robot", "pointarrow"),
+    # The arrow box's far corner; Point's top speed is ~1.5 m/s (0.03 m per env step)
+    # and gremlins move 0.35 m/s, so 0.1 m covers one step's approach with room to spare.
+    radius=float(np.hypot(0.15, 0.05)), reach_margin=0.1,
+    sensor_layout=SITE_SENSORS, init_qpos=point_init_qpos, pose=point_pose,
+    observe=point_observe, reference_defaults=DEFAULTS, reference_body=BODY,
+    reference_actuators=REFERENCE_ACTUATORS, reference_sensors=SITE_SENSORS_XML)
