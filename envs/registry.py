@@ -5,7 +5,17 @@ from __future__ import annotations
 import dataclasses
 import re
 
-ROBOTS = ("Point",)
+ROBOTS = ("Point", "Car", "Doggo")
+# Named robot variants: accepted by `resolve` (e.g. `DoggoHalfGoal2`), not in `names()`.
+VARIANTS = ("DoggoHalf",)
+
+# Per-robot settings (spec §2: Safety-Gym's ROBOT_OVERRIDES for the Car's Push box). The
+# solver caps are measured per robot (docs/deviations.md): contacts with the floor need
+# more Newton iterations than Point, which touches nothing but objects.
+ROBOT_OVERRIDES = {
+    "Car": dict(box_size=0.125, box_keepout=0.125, box_density=0.0005, floor_condim=3),
+    "Doggo": dict(floor_condim=3),
+}
 TASKS = ("Goal", "Button", "Push")
 LEVELS = (0, 1, 2)
 
@@ -71,6 +81,9 @@ class TaskConfig:
   # while-loop runs until the slowest env converges, so the cap sets the cost.
   solver_iterations: int = 4
   solver_ls_iterations: int = 4
+  # condim of the robot-floor pairs (0: the robot's own, Safety-Gym's 6); 3 drops the
+  # torsional and rolling friction rows (4 rows per contact instead of 10).
+  floor_condim: int = 0
   # layout sampling: tries per object, then whole-layout restarts (bounded, in JAX).
   # Safety-Gym's bounds (spec §8). One whole-layout try succeeds with p ~ 0.02 in
   # PointButton1/2, so 100 restarts left ~12% of their layouts failed (measured).
@@ -102,6 +115,11 @@ class TaskConfig:
 
 
 def _level_table(robot: str, task: str, level: int) -> TaskConfig:
+  cfg = _task_table(robot, task, level)
+  return dataclasses.replace(cfg, **ROBOT_OVERRIDES.get(robot.removesuffix("Half"), {}))
+
+
+def _task_table(robot: str, task: str, level: int) -> TaskConfig:
   base = dict(robot=robot, task=task, level=level)
   if task == "Goal":
     if level == 0:
@@ -129,7 +147,8 @@ def _level_table(robot: str, task: str, level: int) -> TaskConfig:
                     **push, **hz)
 
 
-_NAME_RE = re.compile(r"^(?:Safety)?(Point|Car|Doggo)(Goal|Button|Push)([012])(?:-v0)?$")
+_NAME_RE = re.compile(
+    r"^(?:Safety)?(Point|Car|DoggoHalf|Doggo)(Goal|Button|Push)([012])(?:-v0)?$")
 
 
 def names() -> list[str]:
@@ -140,9 +159,10 @@ def names() -> list[str]:
 def resolve(name: str) -> TaskConfig:
   """Maps `PointGoal2` or its Safety-Gymnasium alias `SafetyPointGoal2-v0` to its config."""
   match = _NAME_RE.match(name) if isinstance(name, str) else None
-  if match is None or match.group(1) not in ROBOTS:
+  if match is None or match.group(1) not in ROBOTS + VARIANTS:
     valid = ", ".join(names())
-    aliases = "Safety<Name>-v0 aliases (e.g. SafetyPointGoal2-v0) are accepted too"
+    aliases = ("Safety<Name>-v0 aliases (e.g. SafetyPointGoal2-v0) are accepted too, and "
+               "DoggoHalf<Task><Level> for Safety-Gymnasium's half-scale Doggo")
     raise ValueError(f"unknown env {name!r}; valid names: {valid} ({aliases})")
   robot, task, level = match.group(1), match.group(2), int(match.group(3))
   return _level_table(robot, task, level)

@@ -19,6 +19,7 @@ substep (`../shared/facts.md`), so the scene holds only what the physics needs:
 from __future__ import annotations
 
 import dataclasses
+import re
 
 import mujoco
 import numpy as np
@@ -138,6 +139,9 @@ def build_xml(cfg: TaskConfig, *, sensors: bool = False) -> str:
       for k in range(kp):
         pairs.append(f'<pair geom1="{name}" geom2="pillar{k}" condim="3"/>')
 
+  floor = robot.floor_pairs
+  if cfg.floor_condim:
+    floor = re.sub(r'condim="\d"', f'condim="{cfg.floor_condim}"', floor)
   return f"""<mujoco model="{cfg.name}">
   <option timestep="{robot.timestep}" jacobian="sparse" iterations="{cfg.solver_iterations}"
           ls_iterations="{cfg.solver_ls_iterations}"/>
@@ -151,7 +155,7 @@ def build_xml(cfg: TaskConfig, *, sensors: bool = False) -> str:
     {robot.body}
     {''.join(bodies)}
   </worldbody>
-  <contact>{robot.floor_pairs}{robot.self_pairs}{''.join(pairs)}</contact>
+  <contact>{floor}{robot.self_pairs}{''.join(pairs)}</contact>
   <actuator>{robot.actuators}</actuator>
   {f"<sensor>{robot.sensors}</sensor>" if sensors else ""}
 </mujoco>"""
