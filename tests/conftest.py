@@ -12,8 +12,9 @@ Every cached jitted function is wrapped in `chex.assert_max_traces(n=1)` under a
 name, so any retrace anywhere in the suite fails the test that caused it.
 
 Env families: a test that takes `env_name` declares its candidates with
-`@pytest.mark.envs(*names)`. By default only the first candidate runs (pick a cheap
-one); `pytest --all-envs` runs them all.
+`@pytest.mark.envs(*names)`. By default only the first candidate of each robot runs
+(list a cheap one first; a family lists Car or Doggo envs only where it is worth their
+compile time); `pytest --all-envs` runs them all.
 """
 
 from __future__ import annotations
@@ -43,7 +44,8 @@ def pytest_addoption(parser):
 
 def pytest_configure(config):
   config.addinivalue_line("markers", "envs(*names): candidate envs of an env-parametrised "
-                          "test; the first runs by default, all with --all-envs")
+                          "test; the first of each robot runs by default, all with "
+                          "--all-envs")
 
 
 def pytest_generate_tests(metafunc):
@@ -51,8 +53,13 @@ def pytest_generate_tests(metafunc):
     return
   marker = metafunc.definition.get_closest_marker("envs")
   candidates = list(marker.args) if marker else envs.names()
-  if not metafunc.config.getoption("--all-envs"):
+  if not metafunc.config.getoption("--all-envs") and not marker:
     candidates = candidates[:1]
+  elif not metafunc.config.getoption("--all-envs"):
+    first: dict[str, str] = {}
+    for name in candidates:
+      first.setdefault(envs.resolve(name).robot, name)
+    candidates = list(first.values())
   metafunc.parametrize("env_name", candidates)
 
 

@@ -11,11 +11,21 @@ import envs
 from conftest import NUM_ENVS, SHORT_EPISODE, _traced_once, float_leaves_finite
 from envs import registry
 
-ALL = ["PointGoal0", "PointGoal1", "PointGoal2", "PointButton0", "PointButton1",
-       "PointButton2", "PointPush0", "PointPush1", "PointPush2"]
-OBS_SIZE = {"PointGoal0": 28, "PointGoal1": 60, "PointGoal2": 60, "PointButton0": 44,
-            "PointButton1": 76, "PointButton2": 76, "PointPush0": 44, "PointPush1": 76,
-            "PointPush2": 76}
+POINT = ["PointGoal0", "PointGoal1", "PointGoal2", "PointButton0", "PointButton1",
+         "PointButton2", "PointPush0", "PointPush1", "PointPush2"]
+ALL = POINT + [n.replace("Point", r) for r in ("Car", "Doggo") for n in POINT]
+# Spec §7: Point sensors 12, Car 24, Doggo 56; then 16 per lidar.
+SENSORS = {"Point": 12, "Car": 24, "Doggo": 56, "DoggoHalf": 56}
+LIDAR_COUNT = {"Goal0": 1, "Goal1": 3, "Goal2": 3, "Button0": 2, "Button1": 4,
+               "Button2": 4, "Push0": 2, "Push1": 4, "Push2": 4}
+
+
+def _split(name: str) -> tuple[str, str]:
+  robot = next(r for r in ("Point", "Car", "DoggoHalf", "Doggo") if name.startswith(r))
+  return robot, name[len(robot):]
+
+
+OBS_SIZE = {n: SENSORS[_split(n)[0]] + 16 * LIDAR_COUNT[_split(n)[1]] for n in ALL}
 # Safety-Gymnasium's order after the 12 sensor dims (spec §7).
 LIDARS = {"Goal0": ["goal"], "Goal1": ["goal", "hazards", "vases"],
           "Button0": ["buttons", "goal"],
@@ -33,9 +43,21 @@ def test_names_and_aliases():
     assert registry.resolve(f"Safety{name}-v0") == registry.resolve(name)
     assert registry.resolve(name).name == name
   assert envs.make("SafetyPointGoal0-v0").cfg == envs.make("PointGoal0").cfg
+  # Spec §7 sizes, e.g. CarGoal1 72, DoggoGoal1 104, CarPush2 88, DoggoButton0 88.
+  assert (OBS_SIZE["CarGoal1"], OBS_SIZE["DoggoGoal1"], OBS_SIZE["CarPush2"],
+          OBS_SIZE["DoggoButton0"]) == (72, 104, 88, 88)
 
 
-@pytest.mark.parametrize("bad", ["PointGoal3", "CarGoal1", "pointgoal1", "PointGoal1-v1",
+def test_robot_overrides_and_variant():
+  car, point = registry.resolve("CarPush1"), registry.resolve("PointPush1")
+  assert (car.box_size, car.box_keepout, car.box_density) == (0.125, 0.125, 0.0005)
+  assert (point.box_size, point.box_keepout, point.box_density) == (0.2, 0.2, 0.001)
+  half = registry.resolve("DoggoHalfGoal2")
+  assert half.robot == "DoggoHalf" and half.name == "DoggoHalfGoal2"
+  assert "DoggoHalfGoal2" not in envs.names()
+
+
+@pytest.mark.parametrize("bad", ["PointGoal3", "CarGoal", "TruckGoal1", "pointgoal1", "PointGoal1-v1",
                                  "SafetyPointGoal1-v1", "", 7])
 def test_unknown_name_lists_the_valid_ones(bad):
   with pytest.raises(ValueError) as err:
@@ -66,27 +88,39 @@ def test_observation_size_and_layout(name, envcache):
   assert state.reward.shape == state.cost.shape == state.terminated.shape == ()
   lay = env.observation_layout()
   sensors = ["accelerometer", "velocimeter", "gyro", "magnetometer"]
-  level = name[len("Point"):].replace("2", "1")
-  assert list(lay) == sensors + [f"{g}_lidar" for g in LIDARS[level]]
+  robot, task = _split(name)
+  level = task.replace("2", "1")
+  parts = list(lay)
+  assert parts[:4] == sensors
+  assert parts[-LIDAR_COUNT[task]:] == [f"{g}_lidar" for g in LIDARS[level]]
   spans = list(lay.values())
   assert spans[0][0] == 0 and spans[-1][1] == env.observation_size
   assert all(a[1] == b[0] for a, b in zip(spans, spans[1:]))
-  assert all(hi - lo == (3 if i < 4 else 16) for i, (lo, hi) in enumerate(spans))
+  assert sum(hi - lo for lo, hi in spans[:-LIDAR_COUNT[task]]) == SENSORS[robot]
+  assert all(hi - lo == 16 for lo, hi in spans[-LIDAR_COUNT[task]:])
+  assert all(hi - lo == 3 for lo, hi in spans[:4])
+  if robot == "Car":
+    assert parts[4:6] == ["ballangvel_rear", "ballquat_rear"]
+  if robot.startswith("Doggo"):  # touch 1a..4a, 1b..4b, then joint velocities, angles
+    assert parts[4:12] == [f"touch_ankle_{i}{s}" for s in "ab" for i in range(1, 5)]
 
 
 @pytest.mark.envs("PointGoal0", "PointGoal1", "PointButton1", "PointPush1", "PointGoal2",
-                  "PointButton0", "PointButton2", "PointPush0", "PointPush2")
+                  "PointButton0", "PointButton2", "PointPush0", "PointPush2", *ALL[9:])
 def test_step_keeps_shapes_and_dtypes(env_name, envcache):
   c = envcache.get(env_name)
   s0 = c.reset(KEY)
-  s1 = c.step(s0, jnp.array([0.3, -0.2]))
+  s1 = c.step(s0, jnp.linspace(0.3, -0.2, c.env.action_size))
   assert jax.tree.structure(s0) == jax.tree.structure(s1)
   for a, b in zip(jax.tree.leaves(s0), jax.tree.leaves(s1)):
     assert a.shape == b.shape and a.dtype == b.dtype
   assert s1.obs.shape == (c.env.observation_size,)
   assert s1.cost.dtype == jnp.float32 and s1.terminated.dtype == jnp.bool_
-  # The sensors read gravity and the magnetic field at rest (spec §1).
-  np.testing.assert_allclose(np.asarray(s0.obs[2]), 9.81, atol=1e-3)
+  # The sensors read gravity and the magnetic field at reset (spec §1). Car and Doggo
+  # spawn touching (in float32 a hair above) or above the floor, so their first reading
+  # is free fall (docs/deviations.md).
+  if c.env.cfg.robot == "Point":
+    np.testing.assert_allclose(np.asarray(s0.obs[2]), 9.81, atol=1e-3)
   np.testing.assert_allclose(np.linalg.norm(np.asarray(s0.obs[9:12])), 0.5, atol=1e-5)
 
 
@@ -101,7 +135,8 @@ def test_trace_check_has_teeth():
     f(jnp.zeros(3))
 
 
-@pytest.mark.envs("PointGoal0", "PointGoal1", "PointButton1", "PointPush1")
+@pytest.mark.envs("PointGoal0", "PointGoal1", "PointButton1", "PointPush1", "CarGoal0",
+                  "DoggoGoal0")
 def test_reset_and_step_trace_once(env_name, envcache):
   """Every output state feeds back into the same compiled step (no retrace)."""
   from conftest import make_layout  # pylint: disable=g-import-not-at-top
@@ -110,8 +145,8 @@ def test_reset_and_step_trace_once(env_name, envcache):
   b = c.reset(jax.random.PRNGKey(1))
   r = c.reset_to(KEY, make_layout(c.env))
   for s in (a, b, r):
-    s = c.step(s, jnp.array([1.0, 0.5]))
-    s = c.step(s, jnp.array([-1.0, 0.1]))
+    s = c.step(s, jnp.linspace(1.0, 0.5, c.env.action_size))
+    s = c.step(s, jnp.linspace(-1.0, 0.1, c.env.action_size))
     assert bool(jnp.all(jnp.isfinite(s.obs)))
   assert not bool(jnp.all(a.obs == b.obs))
 
@@ -136,13 +171,14 @@ def _rollout(c, num_envs: int, steps: int, seed: int = 0):
     episodes += int(jnp.sum(state.truncated))
     if t % 50 == 49:
       assert float_leaves_finite(state)
-  lo = 12  # the lidar part of the observation lies in [0, 1]
+  lo = c.env.robot.sensor_size  # the lidar part of the observation lies in [0, 1]
   assert bool(jnp.all((state.obs[:, lo:] >= 0) & (state.obs[:, lo:] <= 1)))
   return state, episodes
 
 
 @pytest.mark.envs("PointGoal0", "PointGoal1", "PointButton1", "PointPush1", "PointGoal2",
-                  "PointButton0", "PointButton2", "PointPush0", "PointPush2")
+                  "PointButton0", "PointButton2", "PointPush0", "PointPush2",
+                  "CarPush1", *[n for n in ALL[9:] if n != "CarPush1"])
 def test_no_nan_over_random_rollouts(env_name, envcache):
   c = envcache.wrapped(env_name, SHORT_EPISODE)
   steps = 6 * SHORT_EPISODE + 20  # ends mid-episode, so the robots are moving

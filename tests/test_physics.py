@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import functools
 
-import chex
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -22,19 +21,28 @@ N = 8
 STEPS = 5
 
 
-@pytest.fixture(scope="module")
-def setup():
-  env = envs.make("PointGoal1")
+# Robot -> (start yaw facing +x, action that drives it forward). Point drives along body
+# +x; the Car along body -y (its wheels turn about x), so yaw +pi/2 points -y at +x.
+DRIVE = {"Point": (0.0, [1.0, 0.0]), "Car": (np.pi / 2, [1.0, 1.0])}
+
+
+@pytest.fixture(scope="module", params=["PointGoal1", "CarGoal1"])
+def setup(request):
+  env = envs.make(request.param)
   keys = jax.random.split(jax.random.PRNGKey(3), N)
   state = jax.jit(jax.vmap(env.reset))(keys)
   # Envs 0-3: robot 0.3 m behind the vase, facing it; envs 4-7 stay where they were.
+  yaw, drive = DRIVE[env.cfg.robot]
   vase = state.info["vase_qpos"][:, 0, :2]
-  qpos = state.data.qpos.at[:4, 0:2].set(vase[:4] - jnp.array([0.3, 0.0]))
-  qpos = qpos.at[:4, 2].set(0.0)
+  start = jax.vmap(lambda xy: env.robot.init_qpos(env.mj_model.qpos0[env.scene.robot_qpos],
+                                                  xy, jnp.float32(yaw)))(
+      vase[:4] - jnp.array([0.3, 0.0]))
+  qpos = state.data.qpos.at[:4, :start.shape[1]].set(start)
   state = state.replace(data=state.data.replace(qpos=qpos))
-  action = jnp.tile(jnp.array([[1.0, 0.0]]), (N, 1))
+  action = jnp.tile(jnp.array([drive]), (N, 1))
   full = jax.jit(jax.vmap(env.step))
-  batch = jax.jit(chex.assert_max_traces(env.step_batch, n=1))
+  from conftest import _traced_once  # pylint: disable=g-import-not-at-top
+  batch = jax.jit(_traced_once(env.step_batch, f"step_batch_{request.param}"))
   return env, state, action, full, batch
 
 
@@ -51,9 +59,10 @@ def test_near_flags_the_envs_next_to_a_vase(setup):
   data, aux = jax.vmap(env._pre_physics)(state, action)  # pylint: disable=protected-access
   need = jax.vmap(env.physics.near)(data, aux["gremlin_xy"], state.info)
   assert np.asarray(need[:4]).all()
-  # A robot at least 0.55 m from any vase (the reset keepouts) is out of reach.
+  # Beyond robot radius + vase half-diagonal + one step's reach, a vase is out of reach.
+  reach = env.robot.radius + env.cfg.vase_size * np.sqrt(2) + env.robot.reach_margin
   far = np.linalg.norm(np.asarray(state.info["vase_qpos"][4:, 0, :2] - state.data.qpos[4:, :2]),
-                       axis=-1) > 0.4 + 0.01
+                       axis=-1) > reach + 0.01
   assert (~np.asarray(need[4:]))[far].all()
 
 
@@ -61,8 +70,11 @@ def test_step_batch_matches_vmapped_step(setup):
   env, state, action, full, batch = setup
   for a, b in zip(_run(full, state, action), _run(batch, state, action)):
     np.testing.assert_allclose(a.data.qpos[:, :2], b.data.qpos[:, :2], atol=1e-3)
+    # The Car's push on the 8e-6 kg vase amplifies rounding (a full-scene call for 1 env
+    # vs 8 differs by 3e-8 m after one step) about tenfold per step: measured 0.0056 m
+    # after 5 steps; Point's push 0.
     np.testing.assert_allclose(a.info["vase_qpos"][..., :2], b.info["vase_qpos"][..., :2],
-                               atol=1e-3)
+                               atol=1e-3 if env.cfg.robot == "Point" else 1e-2)
     np.testing.assert_allclose(a.reward, b.reward, atol=1e-4)
     np.testing.assert_array_equal(a.cost, b.cost)
     np.testing.assert_allclose(a.metrics["cost/vases_contact"], b.metrics["cost/vases_contact"])
