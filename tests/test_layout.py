@@ -52,7 +52,9 @@ def _positions(plan, lays) -> np.ndarray:
 FULL_BATCH = {"PointButton1": 64, "PointButton2": 64}
 
 
-@pytest.mark.parametrize("name", envs.names())
+# Layouts do not depend on the robot, except the Car's smaller Push box (spec §2).
+@pytest.mark.parametrize("name", [n for n in envs.names() if n.startswith("Point")]
+                         + ["CarPush2"])
 def test_keepouts_hold_over_many_layouts(name, envcache):
   env = envcache.env(name)
   cfg, plan = env.cfg, env.plan
