@@ -157,7 +157,9 @@ def test_pair_set_reproduces_the_original_contacts_in_c(spec):
     np.testing.assert_allclose(c_rollout(pairs, acts), c_rollout(ref, acts), atol=1e-9)
 
 
-@pytest.mark.parametrize("c_frames", [False, True], ids=["mjx_frames", "c_frames"])
+# C's contact frames are an opt-in patch (envs.robots.doggo): checked under -m slow.
+@pytest.mark.parametrize("c_frames", [False, pytest.param(True, marks=pytest.mark.slow)],
+                         ids=["mjx_frames", "c_frames"])
 def test_mjx_trajectories_match_c_mujoco(reference, c_frames):
   _, acts, qc = reference
   qj = mjx_rollouts(DOGGO, acts, c_frames)
@@ -174,7 +176,9 @@ def test_mjx_trajectories_match_c_mujoco(reference, c_frames):
   assert np.median(short[2:, 0]) < (0.04 if not c_frames else 1e-3)
 
 
-@pytest.mark.parametrize("c_frames", [False, True], ids=["mjx_frames", "c_frames"])
+# C's contact frames are an opt-in patch (envs.robots.doggo): checked under -m slow.
+@pytest.mark.parametrize("c_frames", [False, pytest.param(True, marks=pytest.mark.slow)],
+                         ids=["mjx_frames", "c_frames"])
 def test_sensors_match_c_mujoco(reference, c_frames):
   """`DOGGO.observe` of MJX's forward pass vs C's sensors, both on C's states."""
   ref, acts, _ = reference
