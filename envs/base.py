@@ -7,7 +7,6 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 import mujoco
-import numpy as np
 from mujoco import mjx
 
 from envs import layout as layout_lib
@@ -228,7 +227,7 @@ class SafetyEnv:
 
   def observe(self, data, info) -> jax.Array:
     """Sensors then lidars, `[observation_size]` float32."""
-    sc, cfg = self.scene, self.cfg
+    cfg = self.cfg
     sensors = self.robot.observe(self.physics.sensors(data))
     xy, _, rot = self.robot_pose(data)
     lidars = []
