@@ -15,6 +15,7 @@ from envs.lidar import pseudo_lidar
 from envs.physics import Physics
 from envs.registry import TaskConfig
 from envs.robots import ROBOTS
+from envs.robots.common import yaw_quat
 from envs.types import Layout, State
 
 
@@ -140,7 +141,7 @@ class SafetyEnv:
                                                      robot_xy, info)
     if sc.gremlin_slots:
       mocap_quat = mocap_quat.at[sc.gremlin_mocap].set(
-          _yaw_quat(info["gremlins_yaw"][gremlin_idx]))
+          yaw_quat(info["gremlins_yaw"][gremlin_idx]))
     data = data.replace(qpos=qpos, qvel=qvel, ctrl=action, mocap_pos=mocap_pos,
                         mocap_quat=mocap_quat)
     aux = {"vase_idx": vase_idx, "gremlin_xy": info["gremlins_xy"][gremlin_idx],
@@ -245,9 +246,3 @@ def _finite_or_zero(x: jax.Array) -> jax.Array:
   if not jnp.issubdtype(x.dtype, jnp.inexact):
     return x
   return jnp.where(jnp.isfinite(x), x, jnp.zeros_like(x))
-
-
-def _yaw_quat(yaw: jax.Array) -> jax.Array:
-  """`[..., 4]` MuJoCo (w, x, y, z) quaternion of a rotation about z."""
-  return jnp.stack([jnp.cos(yaw / 2), jnp.zeros_like(yaw), jnp.zeros_like(yaw),
-                    jnp.sin(yaw / 2)], axis=-1)

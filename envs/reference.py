@@ -24,6 +24,7 @@ import mujoco
 import numpy as np
 
 from envs.registry import TaskConfig
+from envs import scene as scene_lib
 from envs.robots import ROBOTS
 from envs.types import Layout
 
@@ -168,7 +169,7 @@ class ReferenceSim:
     self._box = m.body("box").id if cfg.box else -1
     self.robot = ROBOTS[cfg.robot]
     # Every geom of the robot's subtree counts for contacts (Safety-Gym's robot geoms).
-    robot_geoms = {g for g in range(m.ngeom) if _root_body(m, int(m.geom_bodyid[g])) == self._robot}
+    robot_geoms = {g for g in range(m.ngeom) if scene_lib.root_body(m, int(m.geom_bodyid[g])) == self._robot}
     # geom id -> (group, index) for every colliding object geom
     self._geom_group: dict[int, tuple[str, int]] = {}
     for gid in range(m.ngeom):
@@ -179,7 +180,7 @@ class ReferenceSim:
         if name.startswith(pre) and not name.endswith("mocap"):
           self._geom_group[gid] = (grp, int(name[len(pre):].removesuffix("obj")))
     self._robot_geoms = robot_geoms
-    nq = _robot_nq(m, self._robot)
+    nq, _ = scene_lib.robot_dims(m)
     self.data.qpos[:nq] = np.asarray(self.robot.init_qpos(
         m.qpos0[:nq].copy(), np.asarray(layout.robot_xy, np.float64).reshape(2),
         np.asarray(layout.robot_yaw, np.float64)))
@@ -278,20 +279,6 @@ class ReferenceSim:
           "gremlins": cfg.constrain_gremlins, "buttons": cfg.constrain_buttons}
     total = sum(v for k, v in terms.items() if on[k])
     return terms, float(total > 0)
-
-
-def _root_body(m: mujoco.MjModel, body: int) -> int:
-  while body != 0 and m.body_parentid[body] != 0:
-    body = int(m.body_parentid[body])
-  return body
-
-
-def _robot_nq(m: mujoco.MjModel, robot_body: int) -> int:
-  """qpos entries of the joints in the robot's subtree (they come first)."""
-  size = {int(mujoco.mjtJoint.mjJNT_FREE): 7, int(mujoco.mjtJoint.mjJNT_BALL): 4}
-  return max((int(m.jnt_qposadr[j]) + size.get(int(m.jnt_type[j]), 1)
-              for j in range(m.njnt) if _root_body(m, int(m.jnt_bodyid[j])) == robot_body),
-             default=0)
 
 
 def reference_rollout(cfg: TaskConfig, layout: Layout, actions, **xml_options):

@@ -196,13 +196,7 @@ def build_scene(cfg: TaskConfig) -> Scene:
   robot_geoms = {mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, g)
                  for g in ROBOTS[cfg.robot].collision_geoms}
   groups, slots = _classify_pairs(m, robot_geoms, group_of_geom)
-  # The robot body comes first, so its joints own the first qpos/qvel entries.
-  robot_body = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "robot")
-  robot_joints = [j for j in range(m.njnt) if _root_of(m, m.jnt_bodyid[j]) == robot_body]
-  robot_nq = sum(_JNT_NQ[m.jnt_type[j]] for j in robot_joints)
-  robot_nv = sum(_JNT_NV[m.jnt_type[j]] for j in robot_joints)
-  if robot_joints != list(range(len(robot_joints))):
-    raise AssertionError("the robot's joints must come first in the scene")
+  robot_nq, robot_nv = robot_dims(m)
   return Scene(mj_model=m, xml=xml,
                robot_qpos=np.arange(robot_nq, dtype=np.int32),
                robot_qvel=np.arange(robot_nv, dtype=np.int32),
@@ -222,11 +216,22 @@ _JNT_NV = {int(mujoco.mjtJoint.mjJNT_FREE): 6, int(mujoco.mjtJoint.mjJNT_BALL): 
            int(mujoco.mjtJoint.mjJNT_SLIDE): 1, int(mujoco.mjtJoint.mjJNT_HINGE): 1}
 
 
-def _root_of(m: mujoco.MjModel, body: int) -> int:
-  """The child of the world that `body` hangs from."""
-  while m.body_parentid[body] != 0:
+def root_body(m: mujoco.MjModel, body: int) -> int:
+  """The child of the world that `body` hangs from (0 for the world itself)."""
+  while body != 0 and m.body_parentid[body] != 0:
     body = int(m.body_parentid[body])
   return body
+
+
+def robot_dims(m: mujoco.MjModel) -> tuple[int, int]:
+  """`(nq, nv)` of the joints under body `robot`, which must own the first entries
+  (the robot body comes first in every scene, the original ones included)."""
+  robot = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "robot")
+  joints = [j for j in range(m.njnt) if root_body(m, int(m.jnt_bodyid[j])) == robot]
+  if joints != list(range(len(joints))):
+    raise AssertionError("the robot's joints must come first in the scene")
+  return (sum(_JNT_NQ[int(m.jnt_type[j])] for j in joints),
+          sum(_JNT_NV[int(m.jnt_type[j])] for j in joints))
 
 
 def contact_geoms(m: mujoco.MjModel) -> np.ndarray:

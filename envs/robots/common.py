@@ -17,8 +17,9 @@ SITE_SENSORS_XML = """
 
 
 def yaw_quat(yaw: jax.Array) -> jax.Array:
-  """`[4]` MuJoCo (w, x, y, z) quaternion of a rotation by `yaw` about z."""
-  return jnp.stack([jnp.cos(yaw / 2), 0.0 * yaw, 0.0 * yaw, jnp.sin(yaw / 2)])
+  """`[..., 4]` MuJoCo (w, x, y, z) quaternions of rotations by `yaw [...]` about z."""
+  return jnp.stack([jnp.cos(yaw / 2), jnp.zeros_like(yaw), jnp.zeros_like(yaw),
+                    jnp.sin(yaw / 2)], axis=-1)
 
 
 def quat_to_mat(q: jax.Array) -> jax.Array:
