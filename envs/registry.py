@@ -81,6 +81,9 @@ class TaskConfig:
   # while-loop runs until the slowest env converges, so the cap sets the cost.
   solver_iterations: int = 4
   solver_ls_iterations: int = 4
+  solver: str = "Newton"
+  # `CG` steps the Car 20-30% faster at 4 iterations but drifts 0.75-1.3 m from the
+  # original in 4 s (Newton: <= 0.20 m); it needs ~32 iterations to stay as close.
   # condim of the robot-floor pairs (0: the robot's own, Safety-Gym's 6); 3 drops the
   # torsional and rolling friction rows (4 rows per contact instead of 10).
   floor_condim: int = 0
@@ -174,4 +177,6 @@ def with_overrides(cfg: TaskConfig, **overrides) -> TaskConfig:
   unknown = sorted(set(overrides) - fields)
   if unknown:
     raise ValueError(f"unknown config overrides {unknown}; valid: {sorted(fields)}")
+  if overrides.get("solver", "Newton") not in ("Newton", "CG"):
+    raise ValueError(f"solver must be 'Newton' or 'CG', got {overrides['solver']!r}")
   return dataclasses.replace(cfg, **overrides)

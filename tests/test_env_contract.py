@@ -74,6 +74,10 @@ def test_overrides():
   with pytest.raises(ValueError, match="hazzards") as err:
     envs.make("PointGoal1", hazzards=3)
   assert "hazards" in str(err.value) and "episode_length" in str(err.value)
+  with pytest.raises(ValueError, match="Newton"):
+    envs.make("CarGoal1", solver="newton")
+  cg = envs.registry.with_overrides(envs.resolve("CarGoal1"), solver="CG")
+  assert 'solver="CG"' in envs.scene.build_xml(cg)
 
 
 # ---- observation ------------------------------------------------------------------------

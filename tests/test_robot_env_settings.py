@@ -28,7 +28,8 @@ def _env_spec(robot: str):
   spec = ROBOTS[robot]
   floor = re.sub(r'condim="\d"', f'condim="{cfg.floor_condim}"', spec.floor_pairs)
   self_pairs = re.sub(r'condim="\d"', f'condim="{cfg.floor_condim}"', spec.self_pairs)
-  opts = f'iterations="{cfg.solver_iterations}" ls_iterations="{cfg.solver_ls_iterations}"'
+  opts = (f'solver="{cfg.solver}" iterations="{cfg.solver_iterations}" '
+          f'ls_iterations="{cfg.solver_ls_iterations}"')
   return dataclasses.replace(spec, floor_pairs=floor, self_pairs=self_pairs), opts
 
 
