@@ -84,14 +84,15 @@ def sample_positions(key: jax.Array, plan: PlacementPlan, *, placement_tries: in
   def one_layout(k: jax.Array):
     keys = jax.random.split(k, m)
 
-    def body(i, carry):
-      xy, placed, ok = carry
-      p, ok_i = _draw_one(keys[i], xy, placed, i, keepouts, plan.extents, placement_tries)
-      return xy.at[i].set(p), placed.at[i].set(True), ok & ok_i
+    def body(i, c):
+      p, ok_i = _draw_one(keys[i], c["xy"], c["placed"], i, keepouts, plan.extents,
+                          placement_tries)
+      return dict(xy=c["xy"].at[i].set(p), placed=c["placed"].at[i].set(True),
+                  ok=c["ok"] & ok_i)
 
-    init = (jnp.zeros((m, 2)), jnp.zeros((m,), bool), jnp.array(True))
-    xy, _, ok = jax.lax.fori_loop(0, m, body, init)
-    return xy, ok
+    init = dict(xy=jnp.zeros((m, 2)), placed=jnp.zeros((m,), bool), ok=jnp.array(True))
+    out = jax.lax.fori_loop(0, m, body, init)
+    return out["xy"], out["ok"]
 
   def cond(c):
     return (~c["ok"]) & (c["tries"] < layout_tries)

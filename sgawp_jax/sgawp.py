@@ -83,6 +83,17 @@ def _unflat(tree: Any, s: int) -> Any:
   return jax.tree.map(lambda x: x.reshape((s, x.shape[0] // s) + x.shape[1:]), tree)
 
 
+@struct.dataclass
+class EvalCarry:
+  """Scan carry of `SGAWP.evaluate`: env state `[S, M, ...]`, the rest `[S, M]`."""
+
+  env: State
+  alive: jax.Array  # bool: the episode has not ended yet (later steps are not counted)
+  ret: jax.Array
+  cost: jax.Array
+  length: jax.Array
+
+
 class SGAWP:
   """Static pieces (env, config, learner modules) and the pure functions over a `Carry`."""
 
@@ -235,16 +246,17 @@ class SGAWP:
     zeros = jnp.zeros((s, m), jnp.float32)
     safety = carry.agent.safety
 
-    def body(c, _):
-      env_state, alive, ret, cost, length = c
-      a = jax.vmap(lambda l, o: self.safety_learner.act(l, o, None, True))(safety, env_state.obs)
-      n = self._step_envs(env_state, a)
-      alive_f = alive.astype(jnp.float32)
-      ret, cost, length = ret + alive_f * n.reward, cost + alive_f * n.cost, length + alive_f
-      return (n, alive & ~n.done, ret, cost, length), None
+    def body(c: EvalCarry, _) -> tuple[EvalCarry, None]:
+      a = jax.vmap(lambda l, o: self.safety_learner.act(l, o, None, True))(safety, c.env.obs)
+      n = self._step_envs(c.env, a)
+      alive_f = c.alive.astype(jnp.float32)
+      return EvalCarry(env=n, alive=c.alive & ~n.done, ret=c.ret + alive_f * n.reward,
+                       cost=c.cost + alive_f * n.cost, length=c.length + alive_f), None
 
-    init = (state, jnp.ones((s, m), bool), zeros, zeros, zeros)
-    (_, _, ret, cost, length), _ = jax.lax.scan(body, init, None, length=self.episode_length)
+    init = EvalCarry(env=state, alive=jnp.ones((s, m), bool), ret=zeros, cost=zeros,
+                     length=zeros)
+    out, _ = jax.lax.scan(body, init, None, length=self.episode_length)
+    ret, cost, length = out.ret, out.cost, out.length
     return {"eval_reward": ret.mean(-1), "eval_cost": cost.mean(-1),
             "eval_cost_rate": cost.sum(-1) / jnp.maximum(length.sum(-1), 1.0),
             "eval_length": length.mean(-1)}

@@ -31,14 +31,13 @@ def three_point_threshold(episode_minima: jax.Array) -> jax.Array:
   if x.ndim != 1 or x.shape[0] == 0:
     raise ValueError(f"episode_minima must be a non-empty 1-D array, got shape {x.shape}")
 
-  def body(carry, v):
-    lo, hi, total = carry
-    return (jnp.minimum(lo, v), jnp.maximum(hi, v), total + v), None
+  def body(c: dict[str, jax.Array], v: jax.Array) -> tuple[dict[str, jax.Array], None]:
+    return dict(lo=jnp.minimum(c["lo"], v), hi=jnp.maximum(c["hi"], v),
+                total=c["total"] + v), None
 
-  init = (x[0], x[0], jnp.zeros((), jnp.float32))
-  (lo, hi, total), _ = jax.lax.scan(body, init, x)
-  mean = total / x.shape[0]
-  return (lo + 4.0 * mean + hi) / 6.0
+  out, _ = jax.lax.scan(body, dict(lo=x[0], hi=x[0], total=jnp.zeros((), jnp.float32)), x)
+  mean = out["total"] / x.shape[0]
+  return (out["lo"] + 4.0 * mean + out["hi"]) / 6.0
 
 
 @struct.dataclass

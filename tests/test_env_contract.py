@@ -185,9 +185,11 @@ def _rollout(c, num_envs: int, steps: int, seed: int = 0):
                   "CarPush1", *[n for n in ALL[9:] if n != "CarPush1"])
 def test_no_nan_over_random_rollouts(env_name, envcache):
   c = envcache.wrapped(env_name, SHORT_EPISODE)
-  steps = 6 * SHORT_EPISODE + 20  # ends mid-episode, so the robots are moving
+  # Two auto-resets for the slow robots (their long rollouts run under -m slow).
+  n = 6 if c.env.cfg.robot == "Point" else 2
+  steps = n * SHORT_EPISODE + 20  # ends mid-episode, so the robots are moving
   state, episodes = _rollout(c, num_envs=NUM_ENVS, steps=steps)
-  assert episodes == NUM_ENVS * 6  # auto-reset ran: fresh episodes too
+  assert episodes == NUM_ENVS * n  # auto-reset ran: fresh episodes too
   # The robots moved (random actions are not a no-op).
   assert float(jnp.std(state.obs[:, 3:5])) > 1e-3
 
