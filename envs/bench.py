@@ -50,7 +50,6 @@ def random_rollout(name: str, *, num_envs: int, steps: int, seed: int = 0, chunk
   are read from the auto-reset wrapper (`info["final_return"]`, `info["final_cost"]`).
   """
   import jax  # pylint: disable=g-import-not-at-top
-  import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
   import envs  # pylint: disable=g-import-not-at-top
 
   env = envs.wrappers.wrap_for_training(envs.make(name, **overrides))

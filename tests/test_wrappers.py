@@ -64,7 +64,6 @@ def test_truncation_at_episode_length_with_sums(fake):
   rewards = np.array([[0.5, 1.0, -2.0], [0.25, 0.0, 1.0], [1.0, 1.0, 1.0],
                       [0.0, 2.0, 0.5], [1.5, -1.0, 0.0]])
   for t in range(L):
-    prev = state
     state = step(state, _act(rewards[t]))
     if t < L - 1:
       assert not bool(jnp.any(state.truncated | state.terminated))
@@ -149,7 +148,6 @@ def test_point_env_truncates_and_resets_with_final_obs(env_name, envcache):
   still = jnp.zeros((n, 2))
   ret, cost = np.zeros(n), np.zeros(n)
   for t in range(SHORT_EPISODE):
-    prev = state
     state = c.step(state, still)
     ret += np.asarray(state.reward)
     cost += np.asarray(state.cost)
