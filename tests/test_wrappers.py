@@ -148,6 +148,7 @@ def test_point_env_truncates_and_resets_with_final_obs(env_name, envcache):
   still = jnp.zeros((n, 2))
   ret, cost = np.zeros(n), np.zeros(n)
   for t in range(SHORT_EPISODE):
+    prev = state
     state = c.step(state, still)
     ret += np.asarray(state.reward)
     cost += np.asarray(state.cost)
