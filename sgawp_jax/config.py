@@ -67,7 +67,12 @@ class CuriosityConfig:
   hidden: tuple[int, ...] = (64,)
   lr: float = 1e-3
   scale: float = 0.01
-  """Intrinsic reward = scale * 0.5 * ||f(phi(s), a) - phi(s')||^2, added to both learners."""
+  """Mean intrinsic reward per step: r_int = scale * e / mean(e), e = 0.5 ||f(phi(s), a) -
+  phi(s')||^2 (the forward error; see curiosity.py), added to both learners' rewards."""
+  normalize: bool = True
+  """Divide e by its running mean; False gives the raw scale * e."""
+  norm_rate: float = 0.01
+  """Rate of the running mean of the ICM's batch-mean forward error (per ICM update)."""
   forward_weight: float = 0.8
   """beta of ICM: loss = beta * forward + (1 - beta) * inverse. The ICM trains on the
   task learner's sampled batch (no extra sample)."""
