@@ -17,7 +17,8 @@ import jax
 import jax.numpy as jnp
 import orbax.checkpoint as ocp
 
-FORMAT_VERSION = 2
+FORMAT_VERSION = 3
+"""Bumped whenever the carry's leaves change (3: the ICM's running error mean)."""
 
 
 def _nonempty(leaves: list[Any]) -> dict[str, Any]:
@@ -48,12 +49,15 @@ class Checkpointer:
     step = self.mgr.latest_step()
     if step is None:
       raise FileNotFoundError(f"no checkpoint in {self.mgr.directory}")
+    # The version is read first: a carry of another layout would not restore cleanly.
+    meta = self.mgr.restore(step, args=ocp.args.Composite(meta=ocp.args.JsonRestore()))["meta"]
+    if meta.get("format_version") != FORMAT_VERSION:
+      raise ValueError(f"checkpoint in {self.mgr.directory} has format "
+                       f"{meta.get('format_version')}, this version reads {FORMAT_VERSION}; "
+                       "start a new run (another --out) or use the sgawp-jax that wrote it")
     leaves, treedef = jax.tree.flatten(abstract)
-    out = self.mgr.restore(step, args=ocp.args.Composite(
-        state=ocp.args.StandardRestore(_nonempty(leaves)), meta=ocp.args.JsonRestore()))
-    if out["meta"].get("format_version") != FORMAT_VERSION:
-      raise ValueError(f"checkpoint format {out['meta'].get('format_version')} != {FORMAT_VERSION}")
-    got = out["state"]
+    got = self.mgr.restore(step, args=ocp.args.Composite(
+        state=ocp.args.StandardRestore(_nonempty(leaves))))["state"]
     full = [got[str(i)] if x.size > 0 else jnp.zeros(x.shape, x.dtype)
             for i, x in enumerate(leaves)]
     return jax.tree.unflatten(treedef, full), step

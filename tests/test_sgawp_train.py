@@ -6,6 +6,7 @@ import math
 import os
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -117,3 +118,22 @@ def test_real_env_smoke_and_resume(tmp_path):
                out_dir=str(tmp_path / "b"), progress=False)
   rest = train(cfg, trainer=tr, out_dir=str(tmp_path / "b"), resume=True, progress=False)
   np.testing.assert_equal(key(part + rest), key(full))
+
+
+def test_checkpoint_of_another_format_is_refused_clearly(tmp_path, monkeypatch):
+  from sgawp_jax import checkpoint as ckpt
+  carry = {"w": jnp.arange(3.0), "empty": jnp.zeros((0,))}
+  monkeypatch.setattr(ckpt, "FORMAT_VERSION", ckpt.FORMAT_VERSION - 1)
+  old = ckpt.Checkpointer(str(tmp_path), max_to_keep=1, meta={})
+  old.save(1, carry)
+  old.close()
+  monkeypatch.undo()
+  new = ckpt.Checkpointer(str(tmp_path), max_to_keep=1, meta={})
+  with pytest.raises(ValueError, match="has format"):
+    new.restore_latest(jax.eval_shape(lambda: carry))
+  # Same format: restores, empty leaves included.
+  same = ckpt.Checkpointer(str(tmp_path / "same"), max_to_keep=1, meta={})
+  same.save(2, carry)
+  got, step = same.restore_latest(jax.eval_shape(lambda: carry))
+  assert step == 2 and got["empty"].shape == (0,)
+  np.testing.assert_array_equal(got["w"], carry["w"])
