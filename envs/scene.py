@@ -143,8 +143,8 @@ def build_xml(cfg: TaskConfig, *, sensors: bool = False) -> str:
   if cfg.floor_condim:
     floor = re.sub(r'condim="\d"', f'condim="{cfg.floor_condim}"', floor)
   return f"""<mujoco model="{cfg.name}">
-  <option timestep="{robot.timestep}" jacobian="sparse" solver="{cfg.solver}" iterations="{cfg.solver_iterations}"
-          ls_iterations="{cfg.solver_ls_iterations}"/>
+  <option timestep="{robot.timestep}" jacobian="sparse" solver="{cfg.solver}"
+          iterations="{cfg.solver_iterations}" ls_iterations="{cfg.solver_ls_iterations}"/>
   <default>
     <geom condim="6" density="1" contype="0" conaffinity="0"/>
     <joint damping=".001"/>

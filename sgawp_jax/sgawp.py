@@ -256,7 +256,6 @@ class SGAWP:
     init = EvalCarry(env=state, alive=jnp.ones((s, m), bool), ret=zeros, cost=zeros,
                      length=zeros)
     out, _ = jax.lax.scan(body, init, None, length=self.episode_length)
-    ret, cost, length = out.ret, out.cost, out.length
-    return {"eval_reward": ret.mean(-1), "eval_cost": cost.mean(-1),
-            "eval_cost_rate": cost.sum(-1) / jnp.maximum(length.sum(-1), 1.0),
-            "eval_length": length.mean(-1)}
+    return {"eval_reward": out.ret.mean(-1), "eval_cost": out.cost.mean(-1),
+            "eval_cost_rate": out.cost.sum(-1) / jnp.maximum(out.length.sum(-1), 1.0),
+            "eval_length": out.length.mean(-1)}
