@@ -1,5 +1,6 @@
 """Pieces shared by the SAC and DDPG learners: the spec, the (conservative) TD target,
-soft target updates and one gradient step."""
+soft target updates, one gradient step, and the optional cost critic of the Lagrangian
+baselines (SAC-Lag, DDPG-Lag): `Q_c(s, a)`, the expected discounted future cost."""
 
 from __future__ import annotations
 
@@ -9,6 +10,8 @@ from typing import Any, Callable
 import jax
 import jax.numpy as jnp
 import optax
+
+from sgawp_jax.networks import Critic
 
 
 @dataclass(frozen=True)
@@ -48,3 +51,52 @@ def grad_step(loss_fn: Callable[..., tuple[jax.Array, Any]], params: Any, opt_st
   (loss, aux), grads = jax.value_and_grad(loss_fn, has_aux=True)(params, *args)
   updates, opt_state = opt.update(grads, opt_state, params)
   return optax.apply_updates(params, updates), opt_state, loss, aux
+
+
+# ---- the cost critic of SAC-Lag / DDPG-Lag ----------------------------------------------
+# One Q network with its own target and Adam state. It lives in the learner state only when
+# the learner was built with `cost_critic=True`; otherwise those fields are None (no leaves),
+# so the plain learners' pytrees, programs and results are unchanged.
+
+def cost_td_target(cost: jax.Array, terminated: jax.Array, next_value: jax.Array, *,
+                   gamma: float) -> jax.Array:
+  """`y_c = c + gamma * (1 - terminated) * Q_c'(s', a')`, all `[B]`.
+
+  The cost analogue of `td_target`; as there, a time-limit truncation still bootstraps.
+  """
+  return cost + gamma * (1.0 - terminated.astype(jnp.float32)) * next_value
+
+
+def cost_critic_net(hidden: tuple[int, ...]) -> Critic:
+  """A single Q_c (an ensemble of one): `(obs [B, O], action [B, A]) -> [1, B]`."""
+  return Critic(hidden, n=1)
+
+
+def init_cost_critic(key: jax.Array, spec: Spec, hidden: tuple[int, ...],
+                     opt: optax.GradientTransformation) -> tuple[Any, Any]:
+  """(params, opt state) of a fresh cost critic; the target starts equal to `params`."""
+  obs, act = jnp.zeros((1, spec.obs_size)), jnp.zeros((1, spec.action_size))
+  params = cost_critic_net(hidden).init(key, obs, act)
+  return params, opt.init(params)
+
+
+def cost_critic_loss(params: Any, target_params: Any, hidden: tuple[int, ...], batch: Any,
+                     next_action: jax.Array, gamma: float) -> tuple[jax.Array, dict[str, jax.Array]]:
+  """`mean (y_c - Q_c(s, a))^2` with `y_c` from the target cost critic at `(s', a')`.
+
+  Args:
+    batch: a `Transition` with leaves `[B, ...]`.
+    next_action: `[B, A]`, the learner's own next action (SAC: the sample its reward
+      critic uses; DDPG: the target actor's), so both critics judge the same policy.
+  """
+  net = cost_critic_net(hidden)
+  next_qc = net.apply(target_params, batch.next_obs, next_action)[0]
+  y = cost_td_target(batch.cost, batch.terminated, next_qc, gamma=gamma)
+  qc = net.apply(params, batch.obs, batch.action)[0]
+  loss = jnp.mean((qc - jax.lax.stop_gradient(y)) ** 2)
+  return loss, {"cost_q": qc.mean(), "cost_target": y.mean()}
+
+
+def cost_q(params: Any, hidden: tuple[int, ...], obs: jax.Array, action: jax.Array) -> jax.Array:
+  """`Q_c(s, a)` `[B]` (used by the actor objective `Q_r - lambda Q_c`)."""
+  return cost_critic_net(hidden).apply(params, obs, action)[0]

@@ -1,8 +1,11 @@
 """DDPG (one critic, target actor and critic), optionally with the conservative critic of
-Algorithm 2: `y = r + gamma (1 - term) Q'(s', mu'(s')) - c`.
+Algorithm 2: `y = r + gamma (1 - term) Q'(s', mu'(s')) - c`, or with a cost critic for
+DDPG-Lag: `Q_c` learns `c + gamma (1 - term) Q_c'(s', mu'(s'))` and the actor maximises
+`Q_r - lambda Q_c` for a multiplier lambda given to `update`.
 
-Pure `init(key, spec, config) -> DDPGState` and `update(state, batch, key)`; `act` adds
-Gaussian exploration noise unless deterministic.
+Pure `init(key, spec, config, cost_critic=False) -> DDPGState` and `update(state, batch,
+key, multiplier=None)`; `act` adds Gaussian exploration noise unless deterministic.
+Without the cost critic every program and result is what it was before it existed.
 """
 
 from __future__ import annotations
@@ -14,6 +17,7 @@ from flax import struct
 
 from sgawp_jax.buffer import Transition
 from sgawp_jax.config import LearnerConfig
+from sgawp_jax.learners import common
 from sgawp_jax.learners.common import Spec, grad_step, soft_update, td_target
 from sgawp_jax.networks import Critic, DeterministicActor
 
@@ -33,6 +37,10 @@ class DDPGState:
   steps: jax.Array  # [] int32 updates done
   config: LearnerConfig = struct.field(pytree_node=False)
   spec: Spec = struct.field(pytree_node=False)
+  # DDPG-Lag only (None, i.e. no leaves, otherwise): one cost critic, its target, its Adam.
+  cost_critic_params: Params | None = None
+  target_cost_critic_params: Params | None = None
+  cost_critic_opt: optax.OptState | None = None
 
 
 def _nets(config: LearnerConfig, spec: Spec) -> tuple[DeterministicActor, Critic]:
@@ -43,7 +51,9 @@ def _opts(config: LearnerConfig) -> tuple[optax.GradientTransformation, ...]:
   return optax.adam(config.actor_lr), optax.adam(config.critic_lr)
 
 
-def init(key: jax.Array, spec: Spec, config: LearnerConfig) -> DDPGState:
+def init(key: jax.Array, spec: Spec, config: LearnerConfig,
+         cost_critic: bool = False) -> DDPGState:
+  """A fresh learner; `cost_critic=True` adds the cost critic of DDPG-Lag."""
   config.validate()
   actor, critic = _nets(config, spec)
   ka, kc = jax.random.split(key)
@@ -51,10 +61,14 @@ def init(key: jax.Array, spec: Spec, config: LearnerConfig) -> DDPGState:
   actor_params = actor.init(ka, obs)
   critic_params = critic.init(kc, obs, act)
   a_opt, c_opt = _opts(config)
+  extra = {}
+  if cost_critic:  # its own key: the other params are drawn exactly as without it
+    qc, qc_opt = common.init_cost_critic(jax.random.fold_in(key, 1), spec, config.hidden, c_opt)
+    extra = dict(cost_critic_params=qc, target_cost_critic_params=qc, cost_critic_opt=qc_opt)
   return DDPGState(actor_params=actor_params, critic_params=critic_params,
                    target_actor_params=actor_params, target_critic_params=critic_params,
                    actor_opt=a_opt.init(actor_params), critic_opt=c_opt.init(critic_params),
-                   steps=jnp.zeros((), jnp.int32), config=config, spec=spec)
+                   steps=jnp.zeros((), jnp.int32), config=config, spec=spec, **extra)
 
 
 def act(state: DDPGState, obs: jax.Array, key: jax.Array,
@@ -68,15 +82,23 @@ def act(state: DDPGState, obs: jax.Array, key: jax.Array,
   return jnp.clip(action + noise, -1.0, 1.0)
 
 
+def _next_action(state: DDPGState, next_obs: jax.Array, key: jax.Array) -> jax.Array:
+  """`mu'(s')` `[B, A]` of the target actor, smoothed when `target_noise > 0`."""
+  cfg = state.config
+  actor, _ = _nets(cfg, state.spec)
+  next_action = actor.apply(state.target_actor_params, next_obs)
+  if cfg.target_noise > 0:  # optional TD3-style smoothing; off for the paper's DDPG
+    noise = jnp.clip(cfg.target_noise * jax.random.normal(key, next_action.shape), -0.5, 0.5)
+    next_action = jnp.clip(next_action + noise, -1.0, 1.0)
+  return next_action
+
+
 def critic_loss(critic_params: Params, state: DDPGState, batch: Transition,
                 key: jax.Array) -> tuple[jax.Array, dict[str, jax.Array]]:
   """`mean (y - Q(s, a))^2` against the (conservative) target of Algorithm 2, line 12-13."""
   cfg = state.config
-  actor, critic = _nets(cfg, state.spec)
-  next_action = actor.apply(state.target_actor_params, batch.next_obs)
-  if cfg.target_noise > 0:  # optional TD3-style smoothing; off for the paper's DDPG
-    noise = jnp.clip(cfg.target_noise * jax.random.normal(key, next_action.shape), -0.5, 0.5)
-    next_action = jnp.clip(next_action + noise, -1.0, 1.0)
+  _, critic = _nets(cfg, state.spec)
+  next_action = _next_action(state, batch.next_obs, key)
   next_q = critic.apply(state.target_critic_params, batch.next_obs, next_action)[0]
   y = td_target(batch.reward, batch.cost, batch.terminated, next_q, gamma=cfg.gamma,
                 cost_coef=cfg.cost_coef if cfg.conservative else 0.0)
@@ -85,25 +107,64 @@ def critic_loss(critic_params: Params, state: DDPGState, batch: Transition,
   return loss, {"q": q.mean(), "target": y.mean()}
 
 
-def actor_loss(actor_params: Params, state: DDPGState, critic_params: Params,
-               obs: jax.Array) -> tuple[jax.Array, None]:
-  """Deterministic policy gradient: `-mean Q(s, mu(s))`."""
+def cost_critic_loss(cost_critic_params: Params, state: DDPGState, batch: Transition,
+                     key: jax.Array) -> tuple[jax.Array, dict[str, jax.Array]]:
+  """Cost critic TD loss at the reward critic's next action `mu'(s')` (same `key`)."""
+  return common.cost_critic_loss(cost_critic_params, state.target_cost_critic_params,
+                                 state.config.hidden, batch,
+                                 _next_action(state, batch.next_obs, key), state.config.gamma)
+
+
+def actor_loss(actor_params: Params, state: DDPGState, critic_params: Params, obs: jax.Array,
+               cost_critic_params: Params | None = None,
+               multiplier: jax.Array | float = 0.0) -> tuple[jax.Array, None]:
+  """Deterministic policy gradient: `-mean Q(s, mu(s))`.
+
+  With `cost_critic_params` (DDPG-Lag): `-mean [Q(s, mu(s)) - multiplier * Q_c(s, mu(s))]`,
+  multiplier `[]`.
+  """
   actor, critic = _nets(state.config, state.spec)
-  return -critic.apply(critic_params, obs, actor.apply(actor_params, obs))[0].mean(), None
+  if cost_critic_params is None:
+    return -critic.apply(critic_params, obs, actor.apply(actor_params, obs))[0].mean(), None
+  action = actor.apply(actor_params, obs)
+  q = critic.apply(critic_params, obs, action)[0]
+  qc = common.cost_q(cost_critic_params, state.config.hidden, obs, action)
+  return -(q - multiplier * qc).mean(), None
 
 
-def update(state: DDPGState, batch: Transition,
-           key: jax.Array) -> tuple[DDPGState, dict[str, jax.Array]]:
-  """One critic and actor step plus soft updates of both targets (Algorithm 2, 13-15)."""
+def update(state: DDPGState, batch: Transition, key: jax.Array,
+           multiplier: jax.Array | None = None) -> tuple[DDPGState, dict[str, jax.Array]]:
+  """One critic and actor step plus soft updates of both targets (Algorithm 2, 13-15).
+
+  Args:
+    batch: `Transition` with leaves `[B, ...]`.
+    multiplier: `[]` lambda >= 0 of the actor objective `Q_r - lambda Q_c`; used (and then
+      None means 0) only by a learner with a cost critic, which also takes a cost-critic
+      step on `batch.cost` before the actor step.
+  """
   cfg = state.config
   a_opt, c_opt = _opts(cfg)
   critic_params, critic_opt, c_loss, c_aux = grad_step(
       critic_loss, state.critic_params, state.critic_opt, c_opt, state, batch, key)
-  actor_params, actor_opt, a_loss, _ = grad_step(
-      actor_loss, state.actor_params, state.actor_opt, a_opt, state, critic_params, batch.obs)
+  cost, cost_metrics = {}, {}  # new cost-critic fields and their metrics (DDPG-Lag only)
+  if state.cost_critic_params is None:
+    actor_params, actor_opt, a_loss, _ = grad_step(
+        actor_loss, state.actor_params, state.actor_opt, a_opt, state, critic_params, batch.obs)
+  else:
+    qc_params, qc_opt, qc_loss, qc_aux = grad_step(
+        cost_critic_loss, state.cost_critic_params, state.cost_critic_opt, c_opt, state,
+        batch, key)
+    lam = jnp.zeros(()) if multiplier is None else multiplier
+    actor_params, actor_opt, a_loss, _ = grad_step(
+        actor_loss, state.actor_params, state.actor_opt, a_opt, state, critic_params,
+        batch.obs, qc_params, jax.lax.stop_gradient(lam))
+    cost = dict(cost_critic_params=qc_params, cost_critic_opt=qc_opt,
+                target_cost_critic_params=soft_update(state.target_cost_critic_params,
+                                                      qc_params, cfg.tau))
+    cost_metrics = {"cost_critic_loss": qc_loss, "cost_q": qc_aux["cost_q"]}
   new = state.replace(
       actor_params=actor_params, critic_params=critic_params,
       target_actor_params=soft_update(state.target_actor_params, actor_params, cfg.tau),
       target_critic_params=soft_update(state.target_critic_params, critic_params, cfg.tau),
-      actor_opt=actor_opt, critic_opt=critic_opt, steps=state.steps + 1)
-  return new, {"critic_loss": c_loss, "actor_loss": a_loss, "q": c_aux["q"]}
+      actor_opt=actor_opt, critic_opt=critic_opt, steps=state.steps + 1, **cost)
+  return new, {"critic_loss": c_loss, "actor_loss": a_loss, "q": c_aux["q"], **cost_metrics}

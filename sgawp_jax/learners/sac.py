@@ -1,8 +1,12 @@
 """Soft actor-critic (twin critics, learned temperature), optionally with the paper's
-conservative critic: `y = r + gamma (1 - term) (min Q'(s', a') - alpha log pi(a'|s')) - c`.
+conservative critic: `y = r + gamma (1 - term) (min Q'(s', a') - alpha log pi(a'|s')) - c`,
+or with a cost critic for SAC-Lag: `Q_c` learns `c + gamma (1 - term) Q_c'(s', a')` and
+the actor maximises `min Q_r - lambda Q_c + alpha H` for a multiplier lambda given to
+`update`.
 
-Pure `init(key, spec, config) -> SACState` and `update(state, batch, key)`; `act` for
-rollouts. Losses are module-level pure functions.
+Pure `init(key, spec, config, cost_critic=False) -> SACState` and `update(state, batch,
+key, multiplier=None)`; `act` for rollouts. Losses are module-level pure functions.
+Without the cost critic every program and result is what it was before it existed.
 """
 
 from __future__ import annotations
@@ -14,6 +18,7 @@ from flax import struct
 
 from sgawp_jax.buffer import Transition
 from sgawp_jax.config import LearnerConfig
+from sgawp_jax.learners import common
 from sgawp_jax.learners.common import Spec, grad_step, soft_update, td_target
 from sgawp_jax.networks import Critic, GaussianActor, sample_tanh_gaussian
 
@@ -34,6 +39,10 @@ class SACState:
   steps: jax.Array  # [] int32 updates done
   config: LearnerConfig = struct.field(pytree_node=False)
   spec: Spec = struct.field(pytree_node=False)
+  # SAC-Lag only (None, i.e. no leaves, otherwise): one cost critic, its target, its Adam.
+  cost_critic_params: Params | None = None
+  target_cost_critic_params: Params | None = None
+  cost_critic_opt: optax.OptState | None = None
 
 
 def _nets(config: LearnerConfig, spec: Spec) -> tuple[GaussianActor, Critic]:
@@ -44,7 +53,9 @@ def _opts(config: LearnerConfig) -> tuple[optax.GradientTransformation, ...]:
   return optax.adam(config.actor_lr), optax.adam(config.critic_lr), optax.adam(config.alpha_lr)
 
 
-def init(key: jax.Array, spec: Spec, config: LearnerConfig) -> SACState:
+def init(key: jax.Array, spec: Spec, config: LearnerConfig,
+         cost_critic: bool = False) -> SACState:
+  """A fresh learner; `cost_critic=True` adds the cost critic of SAC-Lag."""
   config.validate()
   actor, critic = _nets(config, spec)
   ka, kc = jax.random.split(key)
@@ -53,11 +64,15 @@ def init(key: jax.Array, spec: Spec, config: LearnerConfig) -> SACState:
   critic_params = critic.init(kc, obs, act)
   a_opt, c_opt, al_opt = _opts(config)
   log_alpha = jnp.log(jnp.asarray(config.init_alpha, jnp.float32))
+  extra = {}
+  if cost_critic:  # its own key: the other params are drawn exactly as without it
+    qc, qc_opt = common.init_cost_critic(jax.random.fold_in(key, 1), spec, config.hidden, c_opt)
+    extra = dict(cost_critic_params=qc, target_cost_critic_params=qc, cost_critic_opt=qc_opt)
   return SACState(actor_params=actor_params, critic_params=critic_params,
                   target_critic_params=critic_params, actor_opt=a_opt.init(actor_params),
                   critic_opt=c_opt.init(critic_params), log_alpha=log_alpha,
                   alpha_opt=al_opt.init(log_alpha), steps=jnp.zeros((), jnp.int32),
-                  config=config, spec=spec)
+                  config=config, spec=spec, **extra)
 
 
 def act(state: SACState, obs: jax.Array, key: jax.Array, deterministic: bool = False) -> jax.Array:
@@ -86,13 +101,31 @@ def critic_loss(critic_params: Params, state: SACState, batch: Transition,
 
 
 def actor_loss(actor_params: Params, state: SACState, critic_params: Params, obs: jax.Array,
-               key: jax.Array) -> tuple[jax.Array, jax.Array]:
-  """`E[alpha log pi(a|s) - min_i Q_i(s, a)]`; aux is the log-prob `[B]`."""
+               key: jax.Array, cost_critic_params: Params | None = None,
+               multiplier: jax.Array | float = 0.0) -> tuple[jax.Array, jax.Array]:
+  """`E[alpha log pi(a|s) - min_i Q_i(s, a)]`; aux is the log-prob `[B]`.
+
+  With `cost_critic_params` (SAC-Lag) the objective is `Q_r - lambda Q_c`:
+  `E[alpha log pi(a|s) - (min_i Q_i(s, a) - multiplier * Q_c(s, a))]`, multiplier `[]`.
+  """
   actor, critic = _nets(state.config, state.spec)
   mean, log_std = actor.apply(actor_params, obs)
   action, logp = sample_tanh_gaussian(mean, log_std, key)
   q = critic.apply(critic_params, obs, action).min(0)
+  if cost_critic_params is not None:
+    q = q - multiplier * common.cost_q(cost_critic_params, state.config.hidden, obs, action)
   return jnp.mean(jnp.exp(state.log_alpha) * logp - q), logp
+
+
+def cost_critic_loss(cost_critic_params: Params, state: SACState, batch: Transition,
+                     key: jax.Array) -> tuple[jax.Array, dict[str, jax.Array]]:
+  """Cost critic TD loss; `a' ~ pi(.|s')` drawn with the reward critic's `key`, so both
+  critics bootstrap from the same next action (no entropy term in the cost target)."""
+  actor, _ = _nets(state.config, state.spec)
+  mean, log_std = actor.apply(state.actor_params, batch.next_obs)
+  next_action, _ = sample_tanh_gaussian(mean, log_std, key)
+  return common.cost_critic_loss(cost_critic_params, state.target_cost_critic_params,
+                                 state.config.hidden, batch, next_action, state.config.gamma)
 
 
 def alpha_loss(log_alpha: jax.Array, logp: jax.Array,
@@ -101,20 +134,38 @@ def alpha_loss(log_alpha: jax.Array, logp: jax.Array,
   return -log_alpha * jnp.mean(jax.lax.stop_gradient(logp) + target_entropy), None
 
 
-def update(state: SACState, batch: Transition,
-           key: jax.Array) -> tuple[SACState, dict[str, jax.Array]]:
+def update(state: SACState, batch: Transition, key: jax.Array,
+           multiplier: jax.Array | None = None) -> tuple[SACState, dict[str, jax.Array]]:
   """One critic, actor and temperature step plus the soft target update.
 
   Args:
     batch: `Transition` with leaves `[B, ...]`; `reward` may include the intrinsic term.
+    multiplier: `[]` lambda >= 0 of the actor objective `Q_r - lambda Q_c`; used (and then
+      None means 0) only by a learner with a cost critic, which also takes a cost-critic
+      step on `batch.cost` before the actor step.
   """
   cfg = state.config
   a_opt, c_opt, al_opt = _opts(cfg)
   kc, ka = jax.random.split(key)
   critic_params, critic_opt, c_loss, c_aux = grad_step(
       critic_loss, state.critic_params, state.critic_opt, c_opt, state, batch, kc)
-  actor_params, actor_opt, a_loss, logp = grad_step(
-      actor_loss, state.actor_params, state.actor_opt, a_opt, state, critic_params, batch.obs, ka)
+  cost, cost_metrics = {}, {}  # new cost-critic fields and their metrics (SAC-Lag only)
+  if state.cost_critic_params is None:
+    actor_params, actor_opt, a_loss, logp = grad_step(
+        actor_loss, state.actor_params, state.actor_opt, a_opt, state, critic_params,
+        batch.obs, ka)
+  else:
+    qc_params, qc_opt, qc_loss, qc_aux = grad_step(
+        cost_critic_loss, state.cost_critic_params, state.cost_critic_opt, c_opt, state,
+        batch, kc)
+    lam = jnp.zeros(()) if multiplier is None else multiplier
+    actor_params, actor_opt, a_loss, logp = grad_step(
+        actor_loss, state.actor_params, state.actor_opt, a_opt, state, critic_params,
+        batch.obs, ka, qc_params, jax.lax.stop_gradient(lam))
+    cost = dict(cost_critic_params=qc_params, cost_critic_opt=qc_opt,
+                target_cost_critic_params=soft_update(state.target_cost_critic_params,
+                                                      qc_params, cfg.tau))
+    cost_metrics = {"cost_critic_loss": qc_loss, "cost_q": qc_aux["cost_q"]}
   if cfg.autotune_alpha:
     log_alpha, alpha_opt, _, _ = grad_step(alpha_loss, state.log_alpha, state.alpha_opt, al_opt,
                                            logp, -float(state.spec.action_size))
@@ -124,7 +175,7 @@ def update(state: SACState, batch: Transition,
       actor_params=actor_params, critic_params=critic_params,
       target_critic_params=soft_update(state.target_critic_params, critic_params, cfg.tau),
       actor_opt=actor_opt, critic_opt=critic_opt, log_alpha=log_alpha, alpha_opt=alpha_opt,
-      steps=state.steps + 1)
+      steps=state.steps + 1, **cost)
   metrics = {"critic_loss": c_loss, "actor_loss": a_loss, "q": c_aux["q"],
              "alpha": jnp.exp(log_alpha), "entropy": -logp.mean()}
-  return new, metrics
+  return new, {**metrics, **cost_metrics}
