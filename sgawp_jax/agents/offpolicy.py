@@ -1,0 +1,267 @@
+"""Off-policy baselines on the one training loop: SAC, DDPG, SAC-Lag and DDPG-Lag.
+
+One class, `OffPolicy`, implements the `sgawp_jax.algorithm` contract for all four; the
+learner (`sgawp_jax.learners.sac` / `ddpg`) does the gradient work. Per iteration and seed
+(mirroring `sgawp_jax.sgawp`): the policy steps its N envs (all seeds in one call on the
+flattened `[S * N]` batch), the N transitions go into the seed's replay ring, then
+`updates_per_iter` times a batch is sampled and the learner updated (vmapped over seeds).
+
+The Lagrangian variants (issue 9) add a cost critic `Q_c` to the learner (its own TD
+target `c + gamma (1 - term) Q_c'(s', a')` and target network), make the actor maximise
+`Q_r - lambda Q_c` (plus SAC's entropy term), and learn `lambda >= 0` with the shared
+`sgawp_jax.lagrange` multiplier against a cost limit `d` (default 25 per 1000-step
+episode).
+
+How lambda is updated (and why): with 1000-step episodes and 16 synchronous envs, episodes
+finish in bursts of 16 every 1000 iterations, so "the episodes that finished in this
+iteration" is empty almost always. The carry instead keeps a ring of the costs of the last
+`cost_window` finished training episodes per seed; every learning iteration takes one Adam
+step of lambda against the ring's mean `J_c` (like OmniSafe, which steps lambda at every
+update against a windowed mean of recent episode costs). Before any episode has finished
+the mean is NaN and `lagrange.update` leaves lambda unchanged; warm-up iterations never
+update it.
+
+Carry layout (`OffPolicyCarry`): learner, buffer, multiplier, cost ring and RNG keys have
+leaves `[S, ...]`; the env state is `[S, N, ...]`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Sequence
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from envs.types import State
+from envs.wrappers import wrap_for_training
+from sgawp_jax import algorithm as alg
+from sgawp_jax import buffer as buf
+from sgawp_jax import lagrange, learners
+from sgawp_jax.config import BufferConfig, LearnerConfig
+from sgawp_jax.lagrange import LagrangeConfig
+
+
+def default_learner(algo: str = "sac", **overrides: Any) -> LearnerConfig:
+  """The baselines' learner: 256x256 ReLU networks, batch 256 (issue 9's off-policy row)."""
+  return LearnerConfig(**{"algo": algo, "hidden": (256, 256), "batch_size": 256, **overrides})
+
+
+@dataclass(frozen=True)
+class OffPolicyConfig:
+  """SAC / DDPG, optionally Lagrangian (SAC-Lag, DDPG-Lag). Sizes are per seed.
+
+  The defaults target a 1e6-step PointGoal2 run well under an hour on a 2-core CPU: one
+  256x256 / batch-256 SAC-Lag update costs ~6 ms there and a 16-env step ~2-3 ms, so 2
+  updates per 16 env steps (an update-to-data ratio of 1/8) keep an iteration near 15 ms,
+  about 1,000 env-steps/s.
+  """
+
+  learner: LearnerConfig = field(default_factory=default_learner)
+  """The actor-critic learner (`algo` sac|ddpg); `conservative` must stay False."""
+  num_envs: int = 16
+  """N: envs stepped per seed and iteration (= env steps per iteration; divides 16,000)."""
+  updates_per_iter: int = 2
+  """Gradient updates per iteration (and seed): 2 per 16 env steps, see the class doc."""
+  learning_starts: int = 10_000
+  """Env steps of uniform random actions (stored, no updates) before learning."""
+  buffer: BufferConfig = field(default_factory=BufferConfig)
+  """The replay ring per seed (200,000 transitions, ~100 MB on PointGoal2)."""
+  lagrangian: bool = False
+  """Add the cost critic and the multiplier: SAC-Lag / DDPG-Lag."""
+  lagrange: LagrangeConfig = field(
+      default_factory=lambda: LagrangeConfig(cost_limit=25.0, init=0.0, lr=5e-4))
+  """The multiplier (Lagrangian only). One Adam step per iteration, so lr 5e-4 lets lambda
+  move by up to ~0.5 per 1000-step episode of constant violation (16 envs)."""
+  cost_window: int = 16
+  """Finished training episodes whose mean cost is the multiplier's J_c (one burst of 16)."""
+
+  def validate(self) -> None:
+    self.learner.validate()
+    if self.learner.conservative:
+      raise ValueError("the off-policy baselines use the plain critic: learner.conservative "
+                       "must be False (the conservative critic is SGAWP's)")
+    for name in ("num_envs", "updates_per_iter", "cost_window"):
+      if getattr(self, name) <= 0:
+        raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
+    if self.learning_starts < 0:
+      raise ValueError(f"learning_starts must be >= 0, got {self.learning_starts}")
+    if self.buffer.capacity < self.num_envs:
+      raise ValueError(f"buffer capacity {self.buffer.capacity} is smaller than one "
+                       f"iteration's {self.num_envs} transitions")
+    if self.buffer.obs_dtype not in ("float32", "bfloat16", "float16"):
+      raise ValueError(f"unknown obs_dtype {self.buffer.obs_dtype!r}")
+    self.lagrange.validate()
+
+  @classmethod
+  def make(cls, algo: str = "sac", lagrangian: bool = False, **overrides: Any) -> "OffPolicyConfig":
+    """The config of `sac`, `ddpg` (with `lagrangian`: `-lag`) with the 256x256 learner."""
+    return cls(learner=default_learner(algo), lagrangian=lagrangian, **overrides)
+
+
+@struct.dataclass
+class CostWindow:
+  """Costs of the last W finished episodes of one seed: `costs [W]` (ring filled from
+  slot 0), `count []` int32 episodes seen in all."""
+
+  costs: jax.Array
+  count: jax.Array
+
+  def add(self, cost: jax.Array, done: jax.Array) -> "CostWindow":
+    """Writes `cost [N]` where `done [N]`; if more than W finish at once, the last W."""
+    w = self.costs.shape[0]
+    rank = jnp.cumsum(done.astype(jnp.int32)) - 1
+    n = done.sum(dtype=jnp.int32)
+    # Only the last W are written: a scatter with repeated slots has no defined order.
+    keep = done & (rank >= n - w)
+    slot = jnp.where(keep, (self.count + rank) % w, w)  # w is out of range: dropped
+    return CostWindow(costs=self.costs.at[slot].set(cost, mode="drop"), count=self.count + n)
+
+  def mean(self) -> jax.Array:
+    """`[]` mean of the stored costs; NaN before the first episode."""
+    valid = jnp.arange(self.costs.shape[0]) < self.count
+    n = valid.sum()
+    return jnp.where(n > 0, jnp.where(valid, self.costs, 0.0).sum() / jnp.maximum(n, 1), jnp.nan)
+
+
+@struct.dataclass
+class OffPolicyCarry:
+  """The training state; every leaf has a leading seed axis `[S, ...]` (`env`: `[S, N, ...]`).
+
+  `lagrange` and `window` exist for the plain variants too (unused there), so all four
+  share one carry layout.
+  """
+
+  learner: Any  # SACState | DDPGState
+  buffer: buf.BufferState
+  lagrange: lagrange.LagrangeState
+  window: CostWindow
+  key: jax.Array  # [S, 2]
+  env: State
+
+
+class OffPolicy:
+  """SAC / DDPG (`-Lag` with `config.lagrangian`) on the `sgawp_jax.algorithm` contract."""
+
+  def __init__(self, env: Any, config: OffPolicyConfig, *, episode_length: int | None,
+               eval_episodes: int):
+    config.validate()
+    if eval_episodes <= 0:
+      raise ValueError(f"eval_episodes must be positive, got {eval_episodes}")
+    self.config = config
+    self.episode_length = int(episode_length or env.episode_length)
+    self.eval_episodes = int(eval_episodes)
+    self.env = wrap_for_training(env, self.episode_length)
+    self.spec = learners.Spec(env.observation_size, env.action_size)
+    self.learner = learners.get(config.learner.algo)
+    self.name = config.learner.algo.upper() + ("-Lag" if config.lagrangian else "")
+    self.steps_per_iter = config.num_envs
+    self.warmup_iters = -(-config.learning_starts // config.num_envs)
+
+  # ---- init ---------------------------------------------------------------------------
+  def init(self, seeds: Sequence[int]) -> OffPolicyCarry:
+    """Carry for runs with the given integer seeds (run i depends only on `seeds[i]`)."""
+    cfg, s = self.config, len(seeds)
+    keys = jax.vmap(lambda k: jax.random.split(k, 3))(alg.seed_keys(seeds))  # [S, 3, 2]
+    learner = jax.vmap(lambda k: self.learner.init(k, self.spec, cfg.learner,
+                                                   cost_critic=cfg.lagrangian))(keys[:, 0])
+    per_seed = lambda tree: jax.tree.map(lambda x: jnp.broadcast_to(x, (s,) + x.shape), tree)
+    ring = buf.init(cfg.buffer.capacity, self.spec.obs_size, self.spec.action_size,
+                    cfg.buffer.obs_dtype)
+    window = CostWindow(costs=jnp.zeros((cfg.cost_window,), jnp.float32),
+                        count=jnp.zeros((), jnp.int32))
+    return OffPolicyCarry(learner=learner, buffer=per_seed(ring),
+                          lagrange=per_seed(lagrange.init(cfg.lagrange)),
+                          window=per_seed(window), key=keys[:, 2],
+                          env=alg.reset_flat(self.env, keys[:, 1], cfg.num_envs))
+
+  # ---- one seed's pieces --------------------------------------------------------------
+  def _act(self, lstate: Any, obs: jax.Array, key: jax.Array, warmup: bool) -> jax.Array:
+    """Actions `[N, A]` of one seed: uniform in [-1, 1] during warm-up, else exploring."""
+    if warmup:
+      return jax.random.uniform(key, obs.shape[:1] + (self.spec.action_size,), minval=-1.0,
+                                maxval=1.0)
+    return self.learner.act(lstate, obs, key, False)
+
+  def _learn(self, lstate: Any, ring: buf.BufferState, lam: jax.Array,
+             key: jax.Array) -> tuple[Any, dict[str, jax.Array]]:
+    """`updates_per_iter` updates on batches sampled from the seed's ring; mean metrics."""
+    cfg = self.config
+
+    def one(ls: Any, k: jax.Array) -> tuple[Any, dict[str, jax.Array]]:
+      kb, ku = jax.random.split(k)
+      batch = buf.sample(ring, kb, cfg.learner.batch_size)
+      if cfg.lagrangian:
+        return self.learner.update(ls, batch, ku, lam)
+      return self.learner.update(ls, batch, ku)
+
+    lstate, ms = jax.lax.scan(one, lstate, jax.random.split(key, cfg.updates_per_iter))
+    return lstate, jax.tree.map(jnp.mean, ms)
+
+  def _metric_shapes(self) -> dict[str, Any]:
+    """The learner's metric names (shapes only; nothing is computed)."""
+    ls = jax.eval_shape(lambda: self.learner.init(jax.random.PRNGKey(0), self.spec,
+                                                  self.config.learner, self.config.lagrangian))
+    ring = jax.eval_shape(lambda: buf.init(1, self.spec.obs_size, self.spec.action_size))
+    return jax.eval_shape(self._learn, ls, ring, jnp.zeros(()), jax.random.PRNGKey(0))[1]
+
+  # ---- one iteration, all seeds ------------------------------------------------------
+  def iteration(self, carry: OffPolicyCarry,
+                warmup: bool = False) -> tuple[OffPolicyCarry, alg.Report]:
+    """Act, step all `S * N` envs in one call, store, then (unless `warmup`) update lambda
+    (Lagrangian) and take `updates_per_iter` learner updates per seed.
+
+    Warm-up iterations report the same metric names with NaN learner metrics (no update
+    happened), so both kinds of iteration have one output structure.
+    """
+    cfg = self.config
+    keys = jax.vmap(lambda k: jax.random.split(k, 3))(carry.key)  # [S, 3, 2]
+    action = jax.vmap(lambda ls, o, k: self._act(ls, o, k, warmup))(
+        carry.learner, carry.env.obs, keys[:, 1])  # [S, N, A]
+    nstate = alg.step_flat(self.env, carry.env, action)
+    tr = buf.Transition(obs=carry.env.obs, action=action, reward=nstate.reward,
+                        cost=nstate.cost, next_obs=nstate.info["final_obs"],
+                        terminated=nstate.terminated, truncated=nstate.truncated,
+                        policy=jnp.full(nstate.reward.shape, buf.TASK_POLICY, jnp.int8))
+    ring = jax.vmap(buf.add)(carry.buffer, tr)
+    window = jax.vmap(CostWindow.add)(carry.window, nstate.info["final_cost"], nstate.done)
+    lag, lstate = carry.lagrange, carry.learner
+    if warmup:
+      metrics = jax.tree.map(lambda x: jnp.full((len(carry.key),), jnp.nan), self._metric_shapes())
+    else:
+      if cfg.lagrangian:  # lambda first, so this iteration's actor steps use the new value
+        j_c = jax.vmap(CostWindow.mean)(window)  # [S], NaN (no step) until an episode ends
+        lag = jax.vmap(lambda st, jc: lagrange.update(st, jc, cfg.lagrange))(lag, j_c)
+      lstate, metrics = jax.vmap(self._learn)(lstate, ring, lag.value, keys[:, 2])
+    if cfg.lagrangian:
+      metrics = {**metrics, "lagrange_multiplier": lag.value,
+                 "episode_cost_estimate": jax.vmap(CostWindow.mean)(window)}
+    new = OffPolicyCarry(learner=lstate, buffer=ring, lagrange=lag, window=window,
+                         key=keys[:, 0], env=nstate)
+    return new, alg.Report(episodes=alg.Episodes.from_state(nstate), cost=nstate.cost.sum(-1),
+                           metrics=metrics)
+
+  # ---- evaluation and end-of-chunk scalars -------------------------------------------
+  def evaluate(self, carry: OffPolicyCarry, keys: jax.Array) -> dict[str, jax.Array]:
+    """Deterministic actor (`tanh(mean)` / `mu(s)`) over `eval_episodes` fresh episodes.
+
+    Args:
+      keys: `[S, 2]` eval keys (not the training RNG: eval leaves training unchanged).
+    Returns:
+      `[S]` each: eval_reward, eval_cost, eval_cost_rate, eval_length.
+    """
+    act = lambda ls, obs: self.learner.act(ls, obs, None, True)
+    return alg.evaluate_policy(self.env, act, carry.learner, keys, self.eval_episodes,
+                               self.episode_length)
+
+  def scalars(self, carry: OffPolicyCarry) -> dict[str, jax.Array]:
+    """`[S]` each: buffer_size; the Lagrangian variants also lagrange_multiplier."""
+    out = {"buffer_size": carry.buffer.size.astype(jnp.float32)}
+    if self.config.lagrangian:
+      out["lagrange_multiplier"] = carry.lagrange.value
+    return out
+
+
+
+__all__ = ["CostWindow", "OffPolicy", "OffPolicyCarry", "OffPolicyConfig", "default_learner"]
