@@ -12,8 +12,13 @@ from __future__ import annotations
 
 import os as _os
 
-# MJX probes for the optional Warp backend at import and prints when it is absent.
+# MJX probes for the optional Warp backend at import and prints when it is absent; this
+# project uses MJX's JAX backend on purpose, so that probe's output is swallowed.
 _os.environ.setdefault("MJX_WARP_ENABLED", "0")
+import contextlib as _contextlib
+import io as _io
+with _contextlib.redirect_stdout(_io.StringIO()):
+  from mujoco import mjx as _mjx  # noqa: F401
 
 from envs.base import SafetyEnv
 from envs.registry import TaskConfig, names, resolve, with_overrides
@@ -21,13 +26,24 @@ from envs.types import Layout, State
 from envs import wrappers
 
 
-def make(name: str, **overrides) -> SafetyEnv:
+def make(name: str, *, backend: str | None = None, scene: str = "mjx",
+         **overrides) -> SafetyEnv:
   """Builds the env `name` (e.g. `PointGoal2`, `SafetyPointGoal2-v0`).
 
-  `overrides` replace fields of its `TaskConfig` (e.g. `vase_slots=0` for every vase
-  in the physics); unknown names or fields raise a `ValueError` listing the valid ones.
+  `backend` steps the physics: `"mjx"` (MJX in the jitted program) or `"mujoco"` (C
+  MuJoCo on a thread pool, one host call per batched env step: `envs/cpu_physics.py`).
+  The default is the `SGAWP_PHYSICS` environment variable if set, else `"mujoco"` when
+  JAX's default device is a CPU and `"mjx"` on an accelerator. `scene` is `"mjx"` (the
+  MJX scene of `envs/scene.py`, both backends) or `"original"` (Safety-Gym's own scene,
+  `backend="mujoco"` only). `overrides` replace fields of its `TaskConfig` (e.g.
+  `vase_slots=0` for every vase in the physics); unknown names, fields, backends or
+  scenes raise a `ValueError` listing the valid ones.
   """
-  return SafetyEnv(with_overrides(resolve(name), **overrides))
+  from envs import cpu_physics  # pylint: disable=g-import-not-at-top
+  backend = (cpu_physics.default_backend() if backend is None
+             else cpu_physics.check_choice("backend", backend, cpu_physics.BACKENDS))
+  scene = cpu_physics.check_choice("scene", scene, cpu_physics.SCENES)
+  return SafetyEnv(with_overrides(resolve(name), **overrides), backend=backend, scene=scene)
 
 
 def to_brax(env: SafetyEnv):

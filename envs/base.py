@@ -38,20 +38,28 @@ class SafetyEnv:
   time limit is the episode wrapper's job (`envs.wrappers`).
   """
 
-  def __init__(self, cfg: TaskConfig):
+  def __init__(self, cfg: TaskConfig, backend: str = "mjx", scene: str = "mjx"):
     self.cfg = cfg
+    self.backend, self.scene_name = backend, scene
     self.robot = ROBOTS[cfg.robot]
+    if backend == "mjx" and scene != "mjx":
+      raise ValueError(f"scene={scene!r} needs backend='mujoco' (MJX steps only the "
+                       "'mjx' scene)")
     self.scene = scene_lib.build_scene(cfg)
     self.mj_model: mujoco.MjModel = self.scene.mj_model
-    self.mjx_model = mjx.put_model(self.mj_model, impl="jax")
-    self._data0 = mjx.make_data(self.mjx_model, impl="jax")
     self.plan = layout_lib.make_plan(cfg)
     self.episode_length = cfg.episode_length
     self.action_size = self.robot.action_size
     self.dt = self.robot.timestep * cfg.num_steps_physics
-    self._contact_groups = self.scene.contact_group
-    self._contact_slots = self.scene.contact_slot
-    self.physics = Physics(cfg, self.scene, self.mjx_model)
+    if backend == "mjx":
+      self.mjx_model = mjx.put_model(self.mj_model, impl="jax")
+      self.physics = Physics(cfg, self.scene, self.mjx_model)
+      self._data0 = self.physics.init_data()
+    else:
+      from envs import cpu_physics  # pylint: disable=g-import-not-at-top
+      self.mjx_model = None
+      self.physics = cpu_physics.make_physics(cfg, self.scene, scene)
+      self.scene = self.physics.scene
 
   # ---- public API ---------------------------------------------------------------
 
@@ -111,8 +119,7 @@ class SafetyEnv:
       raise ValueError(f"{self.cfg.name}: batched action must have shape "
                        f"(num_envs, {self.action_size}), got {action.shape}")
     data, aux = jax.vmap(self._pre_physics)(state, action)
-    need = jax.vmap(self.physics.near)(data, aux["gremlin_xy"], state.info)
-    new_data = self.physics.step_batch(data, aux["gremlin_xy"], need)
+    new_data = self.physics.batch(data, aux["gremlin_xy"], state.info)
     new, success, key = jax.vmap(self._post_physics)(state, data, new_data, aux)
     if self.cfg.task == "Button":
       return new
@@ -166,10 +173,9 @@ class SafetyEnv:
       vase_qvel = vase_qvel.at[vase_idx].set(new_data.qvel[sc.vase_qvel])
     info = dict(info, vase_qpos=vase_qpos, vase_qvel=vase_qvel, physics_error=~finite)
 
-    dist = new_data._impl.contact.dist
-    counts = {g: objects.contact_counts(dist, self._contact_groups, self._contact_slots, g, n)
-              for g, n in (("vases", sc.vase_slots), ("gremlins", sc.gremlin_slots),
-                           ("pillars", sc.pillar_slots), ("buttons", sc.button_slots))}
+    counts = self.physics.contact_counts(new_data, {
+        "vases": sc.vase_slots, "gremlins": sc.gremlin_slots, "pillars": sc.pillar_slots,
+        "buttons": sc.button_slots})
     counts = {g: jnp.where(finite, c, 0.0) for g, c in counts.items()}
     button_touch = jnp.zeros((cfg.buttons,)).at[info["button_slot_idx"]].add(counts["buttons"])
     return tasks.finish_step(self, state, new_data, info, counts, button_touch, ~finite)
@@ -194,7 +200,7 @@ class SafetyEnv:
 
   def _reset_from(self, key: jax.Array, lay: Layout, ok: jax.Array) -> State:
     cfg, sc = self.cfg, self.scene
-    data = self._data0
+    data = self.physics.init_data()
     qpos = data.qpos.at[sc.robot_qpos].set(self.robot.init_qpos(
         self.mj_model.qpos0[sc.robot_qpos], lay.robot_xy, lay.robot_yaw))
     if cfg.box:
@@ -219,7 +225,7 @@ class SafetyEnv:
     }
     mocap_pos, mocap_quat = self._place_static_slots(data.mocap_pos, data.mocap_quat,
                                                      lay.robot_xy, info)
-    data = data.replace(mocap_pos=mocap_pos, mocap_quat=mocap_quat)
+    data = self.physics.prepare(data.replace(mocap_pos=mocap_pos, mocap_quat=mocap_quat))
     return tasks.initial_state(self, data, info)
 
   def robot_pose(self, data) -> tuple[jax.Array, jax.Array, jax.Array]:

@@ -45,12 +45,27 @@ class Physics:
     self.light_mj = mujoco.MjModel.from_xml_string(build_xml(light_cfg, sensors=True))
     self.light_mx = mjx.put_model(self.light_mj, impl="jax")
     self._light0 = mjx.make_data(self.light_mx, impl="jax")
+    self._data0 = mjx.make_data(mjx_model, impl="jax")
     self.nq_robot = self.light_mj.nq
     self.nv_robot = self.light_mj.nv
     if not np.array_equal(scene.robot_qpos, np.arange(self.nq_robot)):
       raise AssertionError("the robot must own the first qpos entries of the scene")
 
   # ---- one env ----------------------------------------------------------------------
+
+  def init_data(self):
+    """The scene's reference `mjx.Data` (what a reset starts from)."""
+    return self._data0
+
+  def prepare(self, data):
+    """A fresh state as the env reads it (MJX: nothing to do; sensors are on demand)."""
+    return data
+
+  def contact_counts(self, data, slots: dict[str, int]) -> dict[str, jax.Array]:
+    """Robot contacts with each slot of each group, from the last substep's collision."""
+    dist = data._impl.contact.dist
+    return {g: objects.contact_counts(dist, self.scene.contact_group, self.scene.contact_slot,
+                                      g, n) for g, n in slots.items()}
 
   def full(self, data, gremlin_xy: jax.Array):
     """Full-scene substeps. `gremlin_xy: [Kg, 2]` layout points of the gremlin slots."""
@@ -121,6 +136,11 @@ class Physics:
     return need
 
   # ---- a batch ----------------------------------------------------------------------
+
+  def batch(self, data, gremlin_xy: jax.Array, info):
+    """`[N]` env steps: the active-set `step_batch` with `near` of every env."""
+    need = jax.vmap(self.near)(data, gremlin_xy, info)
+    return self.step_batch(data, gremlin_xy, need)
 
   def step_batch(self, data, gremlin_xy: jax.Array, need: jax.Array, *,
                  chunk: int | None = None):

@@ -20,6 +20,7 @@ compile time); `pytest --all-envs` runs them all.
 from __future__ import annotations
 
 import dataclasses
+import os
 from typing import Any, Callable
 
 import chex
@@ -30,6 +31,10 @@ import pytest
 
 import envs
 from envs.types import Layout
+
+# These tests cover the MJX backend, its internals included: pin it (on a CPU the default
+# would be C MuJoCo). tests/test_mujoco_backend.py names its backend explicitly.
+os.environ.setdefault("SGAWP_PHYSICS", "mjx")
 
 SHORT_EPISODE = 50  # episode length of the shared wrapped envs (one compile per env)
 NUM_ENVS = 8  # their batch size (another size would retrace)

@@ -1,0 +1,347 @@
+"""The C-MuJoCo physics backend: one host call per batched env step, into `mujoco.rollout`.
+
+`CPhysics` has the interface of `envs.physics.Physics` (what `SafetyEnv` calls), but
+steps the scene in C MuJoCo on a persistent thread pool that uses every core, from
+inside jit through `jax.pure_callback` (`vmap_method="broadcast_all"`): however many
+`vmap`s (envs, seeds) wrap `env.step`, the jitted program makes one host call per env
+step with every env in it, and C steps them in parallel. No XLA compile of the solver.
+
+The physics state lives in the env state as `CData` arrays: the float32 `qpos`, `qvel`,
+`time`, `ctrl`, mocaps the task code reads and writes (as with `mjx.Data`), and
+`exact`, the float64 state C left after the last step (stored as uint32 bit pairs,
+since jax runs float32). The host takes each float64 entry whose float32 rounding still
+equals the float32 entry, and the float32 entry where the task code changed it (a reset,
+a contact slot loaded with another object), so C steps its own float64 trajectory and
+the float32 copies cost no precision.
+
+One env step is `num_steps_physics + 1` calls of `mj_step` in one `rollout`: the
+first `num_steps_physics` are the substeps (gremlin mocaps moved before each, in
+float64 from the float64 time, as in Safety-Gym's `Engine.step`); the state after the
+last substep is the new state, and the extra step's `sensordata` -- computed by its
+`mj_forward` before it integrates -- is Safety-Gym's final `mj_forward`: the robot's
+sensors and the robot-object contact counts (MJCF `contact` sensors, `data="found"`)
+at the new state. Its integration is thrown away.
+
+`rollout` gives no warm start back, so the next step's warm start is the last
+substep's velocity change over `dt` (its `qacc` up to the Euler integrator's implicit
+damping). A MuJoCo warning (instability, NaN) stops that env's rollout (MuJoCo resets
+its data); the env gets NaN in `qpos`, which `SafetyEnv` turns into a physics error
+that ends only that env's episode, as on the MJX backend.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import threading
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import mujoco.rollout
+import numpy as np
+from flax import struct
+
+from envs.registry import TaskConfig
+from envs.robots import ROBOTS
+
+BACKENDS = ("mjx", "mujoco")
+SCENES = ("mjx", "original")
+_FULL = mujoco.mjtState.mjSTATE_FULLPHYSICS.value
+_CONTROL = int(mujoco.mjtState.mjSTATE_CTRL) | int(mujoco.mjtState.mjSTATE_MOCAP_POS) | int(
+    mujoco.mjtState.mjSTATE_MOCAP_QUAT)
+
+
+@struct.dataclass
+class CData:
+  """Physics state of one env on the C backend (unbatched shapes; vmapped adds `[N]`).
+
+  Attributes:
+    qpos `[nq]`, qvel `[nv]`, act `[na]`, ctrl `[nu]`, mocap_pos `[nmocap, 3]`,
+    mocap_quat `[nmocap, 4]`, time `[]`, qacc_warmstart `[nv]`: float32, as `mjx.Data`.
+    exact: `[nstate, 2]` uint32, the float64 `mjSTATE_FULLPHYSICS` state C left (bits).
+    sensordata: `[nsensordata]` float32 at this state (robot sensors, then contacts).
+  """
+
+  qpos: jax.Array
+  qvel: jax.Array
+  act: jax.Array
+  ctrl: jax.Array
+  mocap_pos: jax.Array
+  mocap_quat: jax.Array
+  time: jax.Array
+  qacc_warmstart: jax.Array
+  exact: jax.Array
+  sensordata: jax.Array
+
+  @property
+  def qacc(self) -> jax.Array:
+    """`[nv]` the last substep's velocity change over `dt` (its qacc, up to Euler's
+    implicit damping): what `rollout` gives back of it."""
+    return self.qacc_warmstart
+
+
+@dataclasses.dataclass(frozen=True)
+class CModel:
+  """A scene for the C backend: the model plus what the host call needs to know.
+
+  Attributes:
+    model: the `MjModel` (robot sensors first, then one `contact` sensor per entry of
+      `contacts`).
+    robot_sensors: how many sensordata entries are the robot's.
+    contacts: `(group, slot)` of each contact sensor, in order.
+    gremlin_mocap: `[Kg]` mocap ids moved on the gremlin circle before every substep.
+    gremlin_z: their height.
+  """
+
+  model: mujoco.MjModel
+  robot_sensors: int
+  contacts: tuple[tuple[str, int], ...]
+  gremlin_mocap: np.ndarray
+  gremlin_z: float
+
+
+def contact_sensors_xml(groups: list[tuple[str, int, str]]) -> str:
+  """`<contact>` sensors counting robot contacts with each `(group, slot, geom)`."""
+  return "".join(f'<contact name="touch_{g}{k}" subtree1="robot" geom2="{geom}" num="1" '
+                 'data="found"/>' for g, k, geom in groups)
+
+
+def num_threads() -> int:
+  """Threads of the pool: `SGAWP_PHYSICS_THREADS`, else every core this process may use."""
+  env = os.environ.get("SGAWP_PHYSICS_THREADS")
+  if env:
+    return max(1, int(env))
+  try:
+    return len(os.sched_getaffinity(0))
+  except AttributeError:
+    return os.cpu_count() or 1
+
+
+class _Pool:
+  """`mujoco.rollout.Rollout` with its thread pool and one `MjData` per thread."""
+
+  def __init__(self, model: mujoco.MjModel, nthread: int):
+    self.nthread = nthread
+    self.rollout = mujoco.rollout.Rollout(nthread=nthread)
+    self.datas = [mujoco.MjData(model) for _ in range(max(nthread, 1))]
+    self.lock = threading.Lock()
+
+  def run(self, model, state, control, warm, nstep):
+    n = state.shape[0]
+    out = np.empty((n, nstep, state.shape[1]))
+    sens = np.empty((n, nstep, model.nsensordata))
+    with self.lock:
+      self.rollout.rollout(model, self.datas, state, control, control_spec=_CONTROL,
+                           nstep=nstep, initial_warmstart=warm, state=out, sensordata=sens)
+    return out, sens
+
+
+def _state_offsets(m: mujoco.MjModel) -> dict[str, int]:
+  """Offsets of time, qpos, qvel, act in a `mjSTATE_FULLPHYSICS` vector."""
+  off, out = 0, {}
+  for name, bit in (("time", mujoco.mjtState.mjSTATE_TIME), ("qpos", mujoco.mjtState.mjSTATE_QPOS),
+                    ("qvel", mujoco.mjtState.mjSTATE_QVEL), ("act", mujoco.mjtState.mjSTATE_ACT)):
+    out[name] = off
+    off += mujoco.mj_stateSize(m, int(bit))
+  return out
+
+
+class CPhysics:
+  """C-MuJoCo stepping of one task's scene (see the module docstring).
+
+  Interface of `envs.physics.Physics` for `SafetyEnv`: `init_data`, `prepare` (sensors
+  of a fresh state), `full` (one env step), `batch` (a batch of env steps), `sensors`,
+  `contact_counts`.
+  """
+
+  def __init__(self, cfg: TaskConfig, cmodel: CModel, nthread: int | None = None):
+    self.cfg, self.cm = cfg, cmodel
+    self.robot = ROBOTS[cfg.robot]
+    m = self.model = cmodel.model
+    self.nstate = mujoco.mj_stateSize(m, _FULL)
+    self._off = _state_offsets(m)
+    self.nsub = cfg.num_steps_physics
+    self.dt = float(m.opt.timestep)
+    self.pool = _Pool(m, num_threads() if nthread is None else nthread)
+    self._contact_rows = {}
+    for i, (g, k) in enumerate(cmodel.contacts):
+      self._contact_rows.setdefault(g, []).append((cmodel.model.nsensordata
+                                                   - len(cmodel.contacts) + i, k))
+    self._cdata0 = self._initial()
+
+  # ---- state --------------------------------------------------------------------------
+
+  def _initial(self) -> CData:
+    m = self.model
+    d = mujoco.MjData(m)
+    f32 = lambda x: jnp.asarray(np.asarray(x, np.float64), jnp.float32)
+    return CData(qpos=f32(m.qpos0), qvel=f32(np.zeros(m.nv)), act=f32(np.zeros(m.na)),
+                 ctrl=f32(np.zeros(m.nu)), mocap_pos=f32(d.mocap_pos.reshape(m.nmocap, 3)),
+                 mocap_quat=f32(d.mocap_quat.reshape(m.nmocap, 4)), time=f32(0.0),
+                 qacc_warmstart=f32(np.zeros(m.nv)),
+                 exact=jnp.zeros((self.nstate, 2), jnp.uint32),
+                 sensordata=f32(np.zeros(m.nsensordata)))
+
+  def init_data(self) -> CData:
+    """The model's reference state (`qpos0`, at rest, mocaps where the MJCF puts them)."""
+    return self._cdata0
+
+  def sensors(self, data: CData) -> jax.Array:
+    """`[robot nsensordata]` robot sensors at `data` (from the last host call)."""
+    return data.sensordata[:self.cm.robot_sensors]
+
+  def contact_counts(self, data: CData, slots: dict[str, int]) -> dict[str, jax.Array]:
+    """Robot contacts with each slot of each group at `data`: group -> `[slots]`."""
+    out = {}
+    for g, n in slots.items():
+      c = jnp.zeros((n,), jnp.float32)
+      for row, k in self._contact_rows.get(g, []):
+        if k < n:
+          c = c.at[k].set(data.sensordata[row])
+      out[g] = c
+    return out
+
+  # ---- host calls ---------------------------------------------------------------------
+
+  def prepare(self, data: CData) -> CData:
+    """`data` with `sensordata` of its own state (a fresh state after a reset)."""
+    return self._call(data, jnp.zeros((self.cm.gremlin_mocap.size, 2)), forward=True)
+
+  def full(self, data: CData, gremlin_xy: jax.Array) -> CData:
+    """One env step of one env (vmap it freely: it stays one host call)."""
+    return self._call(data, gremlin_xy, forward=False)
+
+  def batch(self, data: CData, gremlin_xy: jax.Array, info: Any) -> CData:
+    """One env step of `[N]` envs: the same host call as `vmap(full)`."""
+    del info
+    return jax.vmap(self.full)(data, gremlin_xy)
+
+  def _call(self, data: CData, gremlin_xy: jax.Array, *, forward: bool) -> CData:
+    m = self.model
+    f32 = jax.ShapeDtypeStruct
+    shapes = CData(qpos=f32((m.nq,), jnp.float32), qvel=f32((m.nv,), jnp.float32),
+                   act=f32((m.na,), jnp.float32), ctrl=data.ctrl, mocap_pos=data.mocap_pos,
+                   mocap_quat=data.mocap_quat, time=f32((), jnp.float32),
+                   qacc_warmstart=f32((m.nv,), jnp.float32),
+                   exact=f32((self.nstate, 2), jnp.uint32),
+                   sensordata=f32((m.nsensordata,), jnp.float32))
+    out_shape = (shapes.qpos, shapes.qvel, shapes.act, shapes.time, shapes.qacc_warmstart,
+                 shapes.exact, shapes.sensordata)
+    args = (data.qpos, data.qvel, data.act, data.time, data.qacc_warmstart, data.exact,
+            data.ctrl, data.mocap_pos, data.mocap_quat, jnp.asarray(gremlin_xy, jnp.float32))
+    fn = self._host_forward if forward else self._host_step
+    qpos, qvel, act, time, warm, exact, sens = jax.pure_callback(
+        fn, out_shape, *args, vmap_method="broadcast_all")
+    return data.replace(qpos=qpos, qvel=qvel, act=act, time=time, qacc_warmstart=warm,
+                        exact=exact, sensordata=sens)
+
+  def _host_inputs(self, qpos, qvel, act, time, warm, exact, ctrl, mocap_pos, mocap_quat,
+                   gremlin_xy, *, forward: bool):
+    """Flattens the batch, rebuilds the float64 state and the per-substep controls."""
+    m, off = self.model, self._off
+    batch = np.shape(time)
+    n = int(np.prod(batch, dtype=np.int64))
+    exact = np.ascontiguousarray(np.asarray(exact).reshape(n, self.nstate, 2)).view(
+        np.float64).reshape(n, self.nstate)
+
+    def merge(x32, lo, size):  # float64 where its float32 rounding is unchanged
+      x32 = np.asarray(x32, np.float32).reshape(n, size)
+      x64 = exact[:, lo:lo + size]
+      return np.where(x64.astype(np.float32) == x32, x64, x32.astype(np.float64))
+
+    state = exact.copy()
+    state[:, off["time"]:off["time"] + 1] = merge(time, off["time"], 1)
+    state[:, off["qpos"]:off["qpos"] + m.nq] = merge(qpos, off["qpos"], m.nq)
+    state[:, off["qvel"]:off["qvel"] + m.nv] = merge(qvel, off["qvel"], m.nv)
+    state[:, off["act"]:off["act"] + m.na] = merge(act, off["act"], m.na)
+    control = np.concatenate([np.asarray(ctrl, np.float64).reshape(n, m.nu),
+                              np.asarray(mocap_pos, np.float64).reshape(n, 3 * m.nmocap),
+                              np.asarray(mocap_quat, np.float64).reshape(n, 4 * m.nmocap)],
+                             axis=-1)
+    control = np.repeat(control[:, None], self.nsub + 1, axis=1)
+    kg = self.cm.gremlin_mocap.size
+    if kg and not forward:
+      # Gremlins circle their layout point: position at each substep's start time.
+      t = state[:, :1] + self.dt * np.minimum(np.arange(self.nsub + 1), self.nsub - 1)
+      gxy = np.asarray(gremlin_xy, np.float64).reshape(n, 1, kg, 2)
+      travel = self.cfg.gremlin_travel
+      pos = np.empty((n, self.nsub + 1, kg, 3))
+      pos[..., 0] = gxy[..., 0] + travel * np.sin(t)[..., None]
+      pos[..., 1] = gxy[..., 1] + travel * np.cos(t)[..., None]
+      pos[..., 2] = self.cm.gremlin_z
+      cols = m.nu + 3 * self.cm.gremlin_mocap[:, None] + np.arange(3)[None]
+      control[:, :, cols.reshape(-1)] = pos.reshape(n, self.nsub + 1, 3 * kg)
+    warm = np.asarray(warm, np.float64).reshape(n, m.nv)
+    return batch, n, state, control, warm
+
+  def _host_outputs(self, batch, n, final, sens, ok):
+    m, off = self.model, self._off
+    f32 = lambda x, *shape: np.asarray(x, np.float32).reshape(batch + shape)
+    qpos = final[:, off["qpos"]:off["qpos"] + m.nq].astype(np.float32)
+    qpos[~ok] = np.nan  # a MuJoCo warning: a physics error for this env
+    return (f32(qpos, m.nq), f32(final[:, off["qvel"]:off["qvel"] + m.nv], m.nv),
+            f32(final[:, off["act"]:off["act"] + m.na], m.na), f32(final[:, off["time"]]),
+            np.ascontiguousarray(final).view(np.uint32).reshape(batch + (self.nstate, 2)),
+            f32(sens, m.nsensordata))
+
+  def _host_step(self, *args):
+    batch, n, state, control, warm = self._host_inputs(*args, forward=False)
+    out, sens = self.pool.run(self.model, state, control, warm, self.nsub + 1)
+    final = out[:, self.nsub - 1]
+    off, nv = self._off, self.model.nv
+    t_end = state[:, self._off["time"]] + self.nsub * self.dt
+    ok = np.abs(final[:, off["time"]] - t_end) < 0.5 * self.dt
+    prev = out[:, self.nsub - 2] if self.nsub > 1 else state
+    qvel = slice(off["qvel"], off["qvel"] + nv)
+    warm = (final[:, qvel] - prev[:, qvel]) / self.dt
+    res = self._host_outputs(batch, n, final, sens[:, self.nsub], ok)
+    return res[:4] + (np.asarray(warm, np.float32).reshape(batch + (nv,)),) + res[4:]
+
+  def _host_forward(self, *args):
+    batch, n, state, control, warm = self._host_inputs(*args, forward=True)
+    _, sens = self.pool.run(self.model, state, control[:, :1], warm, 1)
+    res = self._host_outputs(batch, n, state, sens[:, 0], np.ones(n, bool))
+    return res[:4] + (np.asarray(warm, np.float32).reshape(batch + (self.model.nv,)),) + res[4:]
+
+
+def mjx_scene_model(cfg: TaskConfig, scene) -> CModel:
+  """The MJX scene (`envs/scene.py`: robot, contact slots, explicit pairs) for C MuJoCo,
+  with the robot's sensors and one contact sensor per slot of each colliding group."""
+  from envs import scene as scene_lib  # pylint: disable=g-import-not-at-top
+  groups = [(g, k, f"{g[:-1]}{k}") for g, n in (
+      ("vases", scene.vase_slots), ("gremlins", scene.gremlin_slots),
+      ("pillars", scene.pillar_slots), ("buttons", scene.button_slots)) for k in range(n)]
+  xml = scene_lib.build_xml(cfg, sensors=True)
+  if "</sensor>" not in xml:
+    raise AssertionError("the robot has no sensors")
+  xml = xml.replace("</sensor>", contact_sensors_xml(groups) + "</sensor>")
+  m = mujoco.MjModel.from_xml_string(xml)
+  return CModel(model=m, robot_sensors=m.nsensordata - len(groups),
+                contacts=tuple((g, k) for g, k, _ in groups),
+                gremlin_mocap=np.asarray(scene.gremlin_mocap, np.int32),
+                gremlin_z=2 * cfg.gremlin_size)
+
+
+def make_physics(cfg: TaskConfig, scene, scene_name: str) -> CPhysics:
+  """`CPhysics` of `cfg` on the scene `scene_name` (`"mjx"` or `"original"`)."""
+  if scene_name == "mjx":
+    phys = CPhysics(cfg, mjx_scene_model(cfg, scene))
+    phys.scene = scene
+    return phys
+  raise ValueError(f"unknown scene {scene_name!r}; choices: {', '.join(SCENES)}")
+
+
+def default_backend() -> str:
+  """`SGAWP_PHYSICS` if set, else `mujoco` when JAX's default device is a CPU, else `mjx`."""
+  env = os.environ.get("SGAWP_PHYSICS", "").strip()
+  if env:
+    return check_choice("backend", env, BACKENDS)
+  return "mujoco" if jax.default_backend() == "cpu" else "mjx"
+
+
+def check_choice(what: str, value: str, choices: tuple[str, ...]) -> str:
+  if value not in choices:
+    raise ValueError(f"unknown {what} {value!r}; choices: {', '.join(choices)}")
+  return value
