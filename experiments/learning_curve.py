@@ -17,8 +17,8 @@ import time
 
 import numpy as np
 
-from sgawp_jax.config import PRESETS, make_config
-from sgawp_jax.train import train
+from sgawp_jax.config import PRESETS, RunConfig, make_config
+from sgawp_jax.loop import train
 
 COLS = ["env", "step", "seed", "wall_s", "episode_reward", "episode_cost", "task_episode_reward",
         "task_episode_cost", "eval_reward", "eval_cost", "eval_cost_rate", "threshold",
@@ -94,12 +94,13 @@ def main() -> None:
     return
   all_rows: dict[str, list[dict]] = {}
   for env in a.envs:
-    cfg = make_config(*PRESETS[a.combo], env=env, seeds=a.seeds)
+    cfg = make_config(*PRESETS[a.combo])
+    run = RunConfig(env=env, seeds=a.seeds)
     if a.total_steps is not None:
-      cfg = dataclasses.replace(cfg, total_steps=a.total_steps)
+      run = dataclasses.replace(run, total_steps=a.total_steps)
     t = time.time()
-    rows = train(cfg, out_dir=os.path.join(a.out, env), progress=True)
-    print(f"{env}: {cfg.total_steps} steps x {a.seeds} seeds in {time.time() - t:.0f}s", flush=True)
+    rows = train(run, "sgawp", cfg, out=os.path.join(a.out, env), overwrite=True, progress=True)
+    print(f"{env}: {run.total_steps} steps x {a.seeds} seeds in {time.time() - t:.0f}s", flush=True)
     all_rows[env] = [{**r, "env": env} for r in rows]
     # Written after every env, so a cut-short session still keeps the finished ones.
     with open(os.path.join(a.out, "learning_curve.csv"), "w", newline="") as f:

@@ -129,7 +129,8 @@ def step_flat(env: Any, state: State, action: jax.Array) -> State:
 
 @struct.dataclass
 class EvalCarry:
-  """Scan carry of `evaluate_policy`: env state `[S, M, ...]`, the rest `[S, M]`."""
+  """Scan carry of `evaluate_policies`: env state `[P, S, M, ...]`, the rest `[P, S, M]`
+  (P policies, S seeds, M episodes)."""
 
   env: State
   alive: jax.Array  # bool: the episode has not ended yet (later steps are not counted)
@@ -138,38 +139,57 @@ class EvalCarry:
   length: jax.Array
 
 
-def evaluate_policy(env: Any, act: Callable[[Any, jax.Array], jax.Array], params: Any,
-                    keys: jax.Array, episodes: int, episode_length: int,
-                    prefix: str = "eval") -> dict[str, jax.Array]:
-  """Mean return and cost of `episodes` fresh episodes per seed of a deterministic policy.
+Policy = tuple[Callable[[Any, jax.Array], jax.Array], Any]
+"""`(act, params)`: `act(params_one_seed, obs [M, O]) -> action [M, A]`, deterministic;
+`params` with leaves `[S, ...]`."""
+
+
+def evaluate_policies(env: Any, policies: dict[str, Policy], keys: jax.Array, episodes: int,
+                      episode_length: int) -> dict[str, jax.Array]:
+  """Mean return and cost of `episodes` fresh episodes per seed of deterministic policies.
+
+  Every policy meets the same episodes (layouts from the same `keys`), and all of them
+  step in one batched env call per step.
 
   Args:
     env: a `wrap_for_training` env (batched, auto-reset; finished episodes stop counting).
-    act: `act(params_one_seed, obs [M, O]) -> action [M, A]`, deterministic.
-    params: the policy state with leaves `[S, ...]` (vmapped over seeds).
-    keys: `[S, 2]` eval keys. The same keys give the same layouts, so two policies
-      evaluated with the same keys meet the same episodes.
+    policies: prefix -> `(act, params)` (see `Policy`).
+    keys: `[S, 2]` eval keys.
   Returns:
-    `[S]` each: `<prefix>_reward` (mean ER), `<prefix>_cost` (mean ESC),
+    `[S]` each, per prefix: `<prefix>_reward` (mean ER), `<prefix>_cost` (mean ESC),
     `<prefix>_cost_rate` (cost per step), `<prefix>_length`.
   """
-  s = keys.shape[0]
-  state = reset_flat(env, keys, episodes)
-  zeros = jnp.zeros((s, episodes), jnp.float32)
+  s, p = keys.shape[0], len(policies)
+  one = reset_flat(env, keys, episodes)  # [S, M, ...]
+  state = jax.tree.map(lambda x: jnp.broadcast_to(x, (p,) + x.shape), one)
+  zeros = jnp.zeros((p, s, episodes), jnp.float32)
+  acts = list(policies.values())
 
   def body(c: EvalCarry, _) -> tuple[EvalCarry, None]:
-    a = jax.vmap(act)(params, c.env.obs)
-    n = step_flat(env, c.env, a)
+    a = jnp.stack([jax.vmap(act)(params, c.env.obs[i]) for i, (act, params) in enumerate(acts)])
+    n = unflat(step_flat(env, flat(c.env), flat(a)), p)
     alive_f = c.alive.astype(jnp.float32)
     return EvalCarry(env=n, alive=c.alive & ~n.done, ret=c.ret + alive_f * n.reward,
                      cost=c.cost + alive_f * n.cost, length=c.length + alive_f), None
 
-  init = EvalCarry(env=state, alive=jnp.ones((s, episodes), bool), ret=zeros, cost=zeros,
+  init = EvalCarry(env=state, alive=jnp.ones((p, s, episodes), bool), ret=zeros, cost=zeros,
                    length=zeros)
   out, _ = jax.lax.scan(body, init, None, length=episode_length)
-  return {f"{prefix}_reward": out.ret.mean(-1), f"{prefix}_cost": out.cost.mean(-1),
-          f"{prefix}_cost_rate": out.cost.sum(-1) / jnp.maximum(out.length.sum(-1), 1.0),
-          f"{prefix}_length": out.length.mean(-1)}
+  res = {}
+  for i, prefix in enumerate(policies):
+    res[f"{prefix}_reward"] = out.ret[i].mean(-1)
+    res[f"{prefix}_cost"] = out.cost[i].mean(-1)
+    res[f"{prefix}_cost_rate"] = out.cost[i].sum(-1) / jnp.maximum(out.length[i].sum(-1), 1.0)
+    res[f"{prefix}_length"] = out.length[i].mean(-1)
+  return res
+
+
+def evaluate_policy(env: Any, act: Callable[[Any, jax.Array], jax.Array], params: Any,
+                    keys: jax.Array, episodes: int, episode_length: int,
+                    prefix: str = "eval") -> dict[str, jax.Array]:
+  """`evaluate_policies` for one policy: `eval_reward`, `eval_cost`, `eval_cost_rate`,
+  `eval_length`, each `[S]`."""
+  return evaluate_policies(env, {prefix: (act, params)}, keys, episodes, episode_length)
 
 
 def seed_keys(seeds: Sequence[int]) -> jax.Array:

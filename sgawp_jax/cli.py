@@ -1,10 +1,11 @@
 """The `sgawp` command: `sgawp <command> [options]`; `sgawp <command> --help` for each.
 
 Commands:
-  train          train SGAWP (task + safety learners) on one env, seeds vmapped
+  train          train SGAWP or a baseline (--algo) on one env, seeds vmapped
+  eval           reload a run's checkpoint and evaluate its policies
   rollout        vectorised random-policy rollout: env-steps/s, episode reward and cost
   bench env      env throughput: env-steps/s, compile time, cores used
-  bench train    end-to-end training throughput, one seed and three seeds vmapped
+  bench train    end-to-end training throughput (after warm-up training), 1 and 3 seeds
 """
 
 from __future__ import annotations
@@ -88,12 +89,17 @@ def _train(argv: Sequence[str]) -> None:
   train_main(argv)
 
 
+def _eval(argv: Sequence[str]) -> None:
+  from sgawp_jax.train_cli import eval_main  # pylint: disable=g-import-not-at-top
+  eval_main(argv)
+
+
 def _bench_train(argv: Sequence[str]) -> None:
   from sgawp_jax.train_cli import bench_train_main  # pylint: disable=g-import-not-at-top
   bench_train_main(argv)
 
 
-COMMANDS = {"train": _train, "rollout": rollout_main}
+COMMANDS = {"train": _train, "eval": _eval, "rollout": rollout_main}
 BENCH = {"env": bench_env_main, "train": _bench_train}
 
 

@@ -1,4 +1,4 @@
-"""Frozen configuration dataclasses for the SGAWP trainer, and the named presets.
+"""Frozen configuration dataclasses of SGAWP and of a training run, and the named presets.
 
 Every structural size here (network widths, env counts, batch sizes, capacity) is
 static: it decides the compiled program. Derived values come from pure functions
@@ -97,9 +97,9 @@ class ThresholdConfig:
 
 @dataclass(frozen=True)
 class SGAWPConfig:
-  """Whole-run configuration. The default is sized to learn on a 2-core CPU in minutes."""
+  """SGAWP's own settings (Algorithm 1); the run's (env, seeds, steps, cadence) are in
+  `RunConfig`. The default is sized to learn on a 2-core CPU in minutes."""
 
-  env: str = "PointGoal2"
   task: LearnerConfig = field(default_factory=lambda: LearnerConfig(algo="sac"))
   safety: LearnerConfig = field(
       default_factory=lambda: LearnerConfig(algo="ddpg", conservative=True))
@@ -112,27 +112,11 @@ class SGAWPConfig:
   """Gradient updates of each learner (and of the ICM) per iteration."""
   learning_starts: int = 5_000
   """Env steps (both policies together) of uniform random actions before learning."""
-  total_steps: int = 200_000
-  """Env steps per seed, both policies together."""
-  log_every: int = 10_000
-  """Env steps per jitted chunk; one metrics row per seed and chunk."""
-  eval_every: int = 20_000
-  """Env steps between evaluations of the safety (target) policy."""
-  eval_episodes: int = 4
-  """M: deterministic evaluation episodes (run as M parallel envs)."""
-  checkpoint_every: int = 50_000
-  max_to_keep: int = 2
-  episode_length: int | None = None
-  """Override of the env's episode length (None = the env's own, 1000)."""
-  seed: int = 0
-  seeds: int = 1
-  """S runs vmapped in one program; run i uses seed `seed + i`."""
 
   def validate(self) -> None:
     self.task.validate()
     self.safety.validate()
-    for name in ("num_envs", "updates_per_iter", "total_steps", "log_every", "eval_every",
-                 "eval_episodes", "checkpoint_every", "seeds", "max_to_keep"):
+    for name in ("num_envs", "updates_per_iter"):
       if getattr(self, name) <= 0:
         raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
     if self.learning_starts < 0:
@@ -144,20 +128,11 @@ class SGAWPConfig:
       raise ValueError(f"unknown obs_dtype {self.buffer.obs_dtype!r}")
     if self.threshold.k_episodes <= 0:
       raise ValueError(f"k_episodes must be positive, got {self.threshold.k_episodes}")
-    if self.log_every < self.steps_per_iter:
-      raise ValueError(f"log_every {self.log_every} is below one iteration "
-                       f"({self.steps_per_iter} env steps)")
-    if self.episode_length is not None and self.episode_length <= 0:
-      raise ValueError(f"episode_length must be positive, got {self.episode_length}")
 
   @property
   def steps_per_iter(self) -> int:
     """Env steps of one SGAWP iteration (task envs + safety envs)."""
     return 2 * self.num_envs
-
-  @property
-  def iters_per_chunk(self) -> int:
-    return max(1, self.log_every // self.steps_per_iter)
 
   @property
   def prefill_iters(self) -> int:
@@ -201,23 +176,85 @@ def preset(name: str, **overrides: Any) -> SGAWPConfig:
   return make_config(*PRESETS[name], **overrides)
 
 
-def to_dict(cfg: SGAWPConfig) -> dict[str, Any]:
-  """JSON-ready dict of the resolved config, with the combination name."""
-  out = dataclasses.asdict(cfg)
-  out["name"] = cfg.name
-  return out
+@dataclass(frozen=True)
+class RunConfig:
+  """What a training run is, apart from the algorithm: env, seeds, budget and cadence.
+
+  All step counts are env steps *per seed*. Rows of metrics.csv fall on multiples of
+  `log_every` (the warm-up counted) and at `total_steps`; evaluations and checkpoints on
+  multiples of `eval_every` / `checkpoint_every` and at the end. `total_steps` and
+  `log_every` must be multiples of the algorithm's iteration (`steps_per_iter`).
+  """
+
+  env: str = "PointGoal2"
+  """Env name for `envs.make` (or fake:PointMass / fake:Bandit, the tests' tiny envs)."""
+  seeds: int = 1
+  """Runs vmapped in one program; run i uses seed `seed + i`."""
+  seed: int = 0
+  """Seed of the first run."""
+  total_steps: int = 200_000
+  """Env steps per seed (for SGAWP: task and safety envs together)."""
+  log_every: int = 16_000
+  """Env steps per metrics row (one jitted chunk of iterations between rows)."""
+  eval_every: int = 32_000
+  """Env steps between deterministic evaluations (a multiple of log_every)."""
+  eval_episodes: int = 20
+  """Evaluation episodes per seed and policy (run as parallel envs)."""
+  checkpoint_every: int = 64_000
+  """Env steps between orbax checkpoints (a multiple of log_every); one at the end too."""
+  max_to_keep: int = 2
+  """Checkpoints kept."""
+  episode_length: int | None = None
+  """Override of the env's episode length (None: the env's own, 1000)."""
+
+  def validate(self, steps_per_iter: int | None = None) -> None:
+    for name in ("seeds", "total_steps", "log_every", "eval_every", "eval_episodes",
+                 "checkpoint_every", "max_to_keep"):
+      if getattr(self, name) <= 0:
+        raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
+    if self.seed < 0:
+      raise ValueError(f"seed must be >= 0, got {self.seed}")
+    if self.episode_length is not None and self.episode_length <= 0:
+      raise ValueError(f"episode_length must be positive, got {self.episode_length}")
+    for name in ("eval_every", "checkpoint_every"):
+      if getattr(self, name) % self.log_every:
+        raise ValueError(f"{name} ({getattr(self, name)}) must be a multiple of log_every "
+                         f"({self.log_every})")
+    if steps_per_iter is not None:
+      for name in ("log_every", "total_steps"):
+        v = getattr(self, name)
+        if v % steps_per_iter:
+          lo = v - v % steps_per_iter
+          raise ValueError(
+              f"{name} ({v}) must be a multiple of the algorithm's iteration of "
+              f"{steps_per_iter} env steps; e.g. {lo or steps_per_iter} or "
+              f"{lo + steps_per_iter}")
+
+  @property
+  def seed_list(self) -> list[int]:
+    return [self.seed + i for i in range(self.seeds)]
 
 
-def from_dict(d: dict[str, Any]) -> SGAWPConfig:
-  """Inverse of `to_dict` (lists become tuples again)."""
-  d = {k: v for k, v in d.items() if k != "name"}
-  sub = {"task": LearnerConfig, "safety": LearnerConfig, "curiosity": CuriosityConfig,
-         "buffer": BufferConfig, "threshold": ThresholdConfig}
+def to_dict(cfg: Any) -> dict[str, Any]:
+  """JSON-ready dict of a (nested) config dataclass."""
+  return dataclasses.asdict(cfg)
 
-  def tup(x: dict[str, Any]) -> dict[str, Any]:
-    return {k: tuple(v) if isinstance(v, list) else v for k, v in x.items()}
 
-  for k, cls in sub.items():
-    if k in d:
-      d[k] = cls(**tup(d[k]))
-  return SGAWPConfig(**tup(d))
+def from_dict(cls: type, d: dict[str, Any]) -> Any:
+  """Inverse of `to_dict` for nested frozen dataclasses: lists become tuples again and
+  nested dicts become their field's dataclass. Unknown keys raise ValueError."""
+  import typing
+  hints = typing.get_type_hints(cls)
+  names = {f.name for f in dataclasses.fields(cls)}
+  unknown = sorted(set(d) - names)
+  if unknown:
+    raise ValueError(f"{cls.__name__} has no field(s) {unknown}")
+  kw = {}
+  for k, v in d.items():
+    t = hints[k]
+    if dataclasses.is_dataclass(t) and isinstance(v, dict):
+      v = from_dict(t, v)
+    elif isinstance(v, list):
+      v = tuple(v)
+    kw[k] = v
+  return cls(**kw)

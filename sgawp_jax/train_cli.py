@@ -1,192 +1,242 @@
-"""`sgawp train` and `sgawp bench train`: the command-line entries (tyro).
+"""`sgawp train`, `sgawp eval` and `sgawp bench train`: the command-line entries.
 
-    sgawp train --algo sgawp --task-learner ddpg --safety-learner ddpg --env PointGoal2 \
-        --seeds 3 --total-steps 1000000 --out runs/x [--resume]
-    sgawp bench train --env PointGoal2
+    sgawp train --algo ppo-lag --env PointGoal2 --seeds 3 --total-steps 1000000 --out runs/x
+    sgawp train --algo sgawp --combo DDPG-SPDDPG --task.hidden 256 256 --resume --out runs/x
+    sgawp eval --run runs/x --episodes 50
+    sgawp bench train --algo sgawp --env PointGoal2 --seeds 1 3
+
+The options come from the frozen config dataclasses themselves (tyro): the run's
+(`RunConfig`: --env, --seeds, --total-steps, ...), the chosen algorithm's (its config
+class, e.g. --num-envs, --task.hidden, --clip-ratio), and the output's below. `--algo`
+is read first because it decides which config class the rest are parsed into.
 """
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
+import json
+import math
+import os
 import time
 from dataclasses import dataclass
-from typing import Sequence
+from typing import Annotated, Any, Literal, Sequence
 
-import jax
-import jax.numpy as jnp
 import tyro
 
-from sgawp_jax.config import LEARNERS, PRESETS, SGAWPConfig, make_config
+from sgawp_jax import algos
+from sgawp_jax.config import PRESETS, RunConfig, make_config
+
+AlgoName = Literal[tuple(algos.names())]  # type: ignore[valid-type]
 
 
-@dataclass(frozen=True)
-class TrainArgs:
-  """Train SGAWP (task + conservative safety policy) on one env, S seeds in one program."""
-
-  algo: str = "sgawp"
-  """Algorithm; only `sgawp` (the task and safety learners are chosen below)."""
-  task_learner: str = "sac"
-  """Task (behaviour) policy learner: sac or ddpg."""
-  safety_learner: str = "ddpg"
-  """Safety (target) policy learner with the conservative critic: sac or ddpg."""
-  combo: str | None = None
-  """The paper's name instead of the two learners, e.g. DDPG-SPDDPG."""
-  env: str = "PointGoal2"
-  """Env name for `envs.make` (or fake:PointMass / fake:Bandit for tests)."""
-  seeds: int = 1
-  """Runs vmapped in one program; run i uses seed `seed + i`."""
-  seed: int = 0
-  total_steps: int = SGAWPConfig.total_steps
-  """Env steps per seed (task and safety envs together)."""
-  out: str = "runs/sgawp"
-  """Output folder: config.json, metrics.csv, checkpoints/."""
-  resume: bool = False
-  """Continue from the last checkpoint in `out`."""
-  num_envs: int = SGAWPConfig.num_envs
-  """Envs per policy."""
-  updates_per_iter: int = SGAWPConfig.updates_per_iter
-  """Gradient updates of each learner (and the ICM) per iteration of 2 * num_envs steps."""
-  learning_starts: int = SGAWPConfig.learning_starts
-  """Env steps of uniform random actions before learning starts."""
-  log_every: int = SGAWPConfig.log_every
-  """Env steps per jitted chunk = per metrics row (rounded to whole iterations)."""
-  eval_every: int = SGAWPConfig.eval_every
-  """Env steps between deterministic evaluations of the safety policy."""
-  eval_episodes: int = SGAWPConfig.eval_episodes
-  """Evaluation episodes per seed (run in parallel)."""
-  checkpoint_every: int = SGAWPConfig.checkpoint_every
-  """Env steps between orbax checkpoints (and one at the end)."""
-  episode_length: int | None = None
-  """Override of the env's episode length."""
-  buffer_capacity: int | None = None
-  """Replay capacity per seed (default 200000 transitions)."""
-  hidden: tuple[int, ...] | None = None
-  """Hidden widths of both learners (default 128 128)."""
-  batch_size: int | None = None
-  """Batch size of both learners (default 128)."""
-  curiosity: bool = True
-  """Curiosity (ICM intrinsic reward); --no-curiosity for the ablation."""
-  threshold_k: int | None = None
-  """K episodes per three-point threshold update."""
-  progress: bool = True
-  """tqdm progress bar with env-steps/s, ER and ESC."""
+def _pre(argv: Sequence[str], *flags: str) -> dict[str, str | None]:
+  """Values of `flags` in argv (the last one wins), without consuming anything."""
+  p = argparse.ArgumentParser(add_help=False)
+  for f in flags:
+    p.add_argument(f)
+  known, _ = p.parse_known_args(list(argv))
+  return vars(known)
 
 
-def config_from_args(args: TrainArgs) -> SGAWPConfig:
-  """The resolved `SGAWPConfig`; ValueError on bad names or sizes."""
-  if args.algo != "sgawp":
-    raise ValueError(f"unknown algo {args.algo!r}; only 'sgawp' is implemented")
-  task, safety = args.task_learner, args.safety_learner
-  if args.combo is not None:
-    if args.combo not in PRESETS:
-      raise ValueError(f"unknown combination {args.combo!r}; choose one of {sorted(PRESETS)}")
-    task, safety = PRESETS[args.combo]
-  for n in (task, safety):
-    if n not in LEARNERS:
-      raise ValueError(f"unknown learner {n!r}; choose one of {LEARNERS}")
-  cfg = make_config(task, safety, env=args.env, seeds=args.seeds, seed=args.seed,
-                    total_steps=args.total_steps, num_envs=args.num_envs,
-                    updates_per_iter=args.updates_per_iter,
-                    learning_starts=args.learning_starts, log_every=args.log_every,
-                    eval_every=args.eval_every, eval_episodes=args.eval_episodes,
-                    checkpoint_every=args.checkpoint_every, episode_length=args.episode_length)
-  learner_kw = {k: v for k, v in (("hidden", args.hidden), ("batch_size", args.batch_size))
-                if v is not None}
-  rep = dataclasses.replace
-  cfg = rep(cfg, task=rep(cfg.task, **learner_kw), safety=rep(cfg.safety, **learner_kw),
-            curiosity=rep(cfg.curiosity, enabled=args.curiosity))
-  if args.buffer_capacity is not None:
-    cfg = rep(cfg, buffer=rep(cfg.buffer, capacity=args.buffer_capacity))
-  if args.threshold_k is not None:
-    cfg = rep(cfg, threshold=rep(cfg.threshold, k_episodes=args.threshold_k))
+def _command_type(spec: algos.AlgoSpec) -> type:
+  """`TrainCommand` for one algorithm: output options, the run config and its config."""
+  return dataclasses.make_dataclass("TrainCommand", [
+      ("algo", AlgoName, dataclasses.field(default="sgawp", metadata={})),
+      ("out", str | None, dataclasses.field(default=None)),
+      ("resume", bool, dataclasses.field(default=False)),
+      ("overwrite", bool, dataclasses.field(default=False)),
+      ("tensorboard", bool, dataclasses.field(default=True)),
+      ("progress", bool, dataclasses.field(default=True)),
+      ("combo", str | None, dataclasses.field(default=None)),
+      ("cost_limit", float | None, dataclasses.field(default=None)),
+      ("run", Annotated[RunConfig, tyro.conf.arg(name="")],
+       dataclasses.field(default_factory=RunConfig)),
+      ("config", Annotated[spec.config_type, tyro.conf.arg(name="")],
+       dataclasses.field(default_factory=spec.default)),
+  ], frozen=True)
+
+
+_DOC = """Train one algorithm on one env, S seeds vmapped in one program.
+
+--algo: {algos}. --out: run directory (default runs/<algo>); a non-empty one needs
+--resume (continue from its last checkpoint; the config must match but for
+--total-steps) or --overwrite (clear it). --combo (sgawp): the paper's pair name, one of
+{combos}. --cost-limit (the -lag algorithms): the episode-cost limit of the multiplier.
+--no-tensorboard: no event files; --no-progress: no progress bar."""
+
+
+def parse_train(argv: Sequence[str]) -> Any:
+  """The parsed `TrainCommand` with `--combo` / `--cost-limit` applied; ValueError on a
+  bad name or value."""
+  pre = _pre(argv, "--algo", "--combo")
+  name = pre["algo"] or "sgawp"
+  spec = algos.get(name)  # ValueError naming the choices
+  cmd_t = _command_type(spec)
+  default = spec.default()
+  if pre["combo"] is not None:
+    if name != "sgawp":
+      raise ValueError("--combo applies to --algo sgawp only")
+    if pre["combo"] not in PRESETS:
+      raise ValueError(f"unknown combination {pre['combo']!r}; choose one of {sorted(PRESETS)}")
+    default = make_config(*PRESETS[pre["combo"]])
+  cmd = tyro.cli(cmd_t, args=list(argv), prog="sgawp train",
+                 description=_DOC.format(algos=", ".join(algos.names()),
+                                         combos=", ".join(PRESETS)),
+                 default=cmd_t(algo=name, config=default))
+  cfg = cmd.config
+  if cmd.cost_limit is not None:
+    if not hasattr(cfg, "lagrange"):
+      raise ValueError(f"--cost-limit applies to the -lag algorithms, not {name!r}")
+    cfg = dataclasses.replace(cfg, lagrange=dataclasses.replace(cfg.lagrange,
+                                                                cost_limit=cmd.cost_limit))
   cfg.validate()
-  return cfg
+  return dataclasses.replace(cmd, config=cfg, out=cmd.out or f"runs/{name}")
 
 
 def train_main(argv: Sequence[str]) -> None:
-  """`sgawp train ...`."""
-  from sgawp_jax.train import train
-  args = tyro.cli(TrainArgs, args=list(argv), prog="sgawp train")
-  cfg = config_from_args(args)
-  rows = train(cfg, out_dir=args.out, resume=args.resume, progress=args.progress)
-  if rows:
-    last = [r for r in rows if r["step"] == rows[-1]["step"]]
-    er = sum(r["eval_reward"] for r in last) / len(last)
-    esc = sum(r["eval_cost"] for r in last) / len(last)
-    print(f"{cfg.name} on {cfg.env}: step {last[0]['step']}, eval ER {er:.2f}, ESC {esc:.1f} "
-          f"(mean of {len(last)} seeds); wrote {args.out}")
+  """`sgawp train ...`: trains, then prints the final evaluation."""
+  from sgawp_jax.loop import train  # pylint: disable=g-import-not-at-top
+  cmd = parse_train(argv)
+  rows = train(cmd.run, cmd.algo, cmd.config, out=cmd.out, resume=cmd.resume,
+               overwrite=cmd.overwrite, tensorboard=cmd.tensorboard, progress=cmd.progress)
+  last = [r for r in rows if r["step"] == rows[-1]["step"]] if rows else []
+  if last:
+    print(final_line(last, cmd.run.eval_episodes, name=json.load(
+        open(os.path.join(cmd.out, "config.json")))["name"], env=cmd.run.env) +
+        f"; wrote {cmd.out}")
 
+
+def final_line(rows: list[dict[str, Any]], episodes: int, *, name: str, env: str) -> str:
+  """One line: the last evaluation's ER / ESC (mean over seeds) and how it was measured."""
+  mean = lambda k: sum(r[k] for r in rows) / len(rows)
+  s = (f"{name} on {env}, step {rows[0]['step']}: eval ER {mean('eval_reward'):.2f}, "
+       f"ESC {mean('eval_cost'):.1f}")
+  if "task_eval_reward" in rows[0]:
+    s += f" (task policy ER {mean('task_eval_reward'):.2f}, ESC {mean('task_eval_cost'):.1f})"
+  return s + f"; mean of {len(rows)} seed(s) x {episodes} deterministic episodes"
+
+
+# ---- eval ---------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class EvalArgs:
+  """Reload a run's checkpoint and evaluate its policies (deterministic, fresh layouts)."""
+
+  run: str
+  """Run directory written by `sgawp train`."""
+  episodes: int = 50
+  """Evaluation episodes per seed."""
+  step: int | None = None
+  """Checkpoint step (default: the last one)."""
+
+
+def evaluate_run(run_dir: str, episodes: int = 50, step: int | None = None) -> dict[str, Any]:
+  """Evaluates a run's checkpoint; writes and returns `eval_<step>.json` (per seed and mean)."""
+  import jax  # pylint: disable=g-import-not-at-top
+  from sgawp_jax.checkpoint import Checkpointer  # pylint: disable=g-import-not-at-top
+  from sgawp_jax.config import from_dict  # pylint: disable=g-import-not-at-top
+  from sgawp_jax.loop import Trainer, make_env  # pylint: disable=g-import-not-at-top
+  if episodes <= 0:
+    raise ValueError(f"episodes must be positive, got {episodes}")
+  path = os.path.join(run_dir, "config.json")
+  if not os.path.exists(path):
+    raise ValueError(f"{run_dir} is not a run directory (no config.json)")
+  meta = json.load(open(path))
+  spec = algos.get(meta["algo"])
+  run = dataclasses.replace(from_dict(RunConfig, meta["run"]), eval_episodes=episodes)
+  cfg = from_dict(spec.config_type, meta["config"])
+  env = make_env(run.env, run.episode_length)
+  trainer = Trainer(spec.build(env, cfg, episode_length=run.episode_length,
+                               eval_episodes=episodes), run)
+  ckpt = Checkpointer(os.path.join(run_dir, "checkpoints"), run.max_to_keep, meta)
+  try:
+    state, step = ckpt.restore(trainer.abstract_state(), step)
+  except FileNotFoundError as e:
+    raise ValueError(str(e)) from e
+  finally:
+    ckpt.close()
+  ev = jax.device_get(trainer.evaluate(state, trainer.eval_keys(step + 1)))
+  per_seed = [{"seed": s, **{k: float(v[i]) for k, v in ev.items()}}
+              for i, s in enumerate(trainer.seeds)]
+  mean = {k: float(sum(r[k] for r in per_seed) / len(per_seed)) for k in ev}
+  out = {"run": run_dir, "step": step, "episodes": episodes, "name": meta["name"],
+         "env": run.env, "per_seed": per_seed, "mean": mean}
+  with open(os.path.join(run_dir, f"eval_{step}.json"), "w") as f:
+    json.dump(out, f, indent=2)
+  return out
+
+
+def eval_main(argv: Sequence[str]) -> None:
+  """`sgawp eval --run DIR [--episodes 50] [--step N]`."""
+  a = tyro.cli(EvalArgs, args=list(argv), prog="sgawp eval")
+  res = evaluate_run(a.run, a.episodes, a.step)
+  m = res["mean"]
+  print(f"{res['name']} on {res['env']}, checkpoint step {res['step']}, {a.episodes} "
+        f"episodes x {len(res['per_seed'])} seed(s):")
+  for prefix, label in (("eval", "evaluated policy"), ("task_eval", "task policy")):
+    if f"{prefix}_reward" in m:
+      print(f"  {label}: ER {m[prefix + '_reward']:.2f}, ESC {m[prefix + '_cost']:.1f}, "
+            f"cost rate {m[prefix + '_cost_rate']:.4f}")
+  print(f"wrote {os.path.join(a.run, 'eval_%d.json' % res['step'])}")
+
+
+# ---- bench train ----------------------------------------------------------------------------
 
 @dataclass(frozen=True)
 class BenchArgs:
-  """End-to-end SGAWP training throughput (all updates included) and learner update rate."""
+  """End-to-end training throughput in the regime training is in: the policies are first
+  trained for `warm_steps` (so they move and meet objects), then `chunks` chunks are timed."""
 
+  algo: AlgoName = "sgawp"  # type: ignore[valid-type]
   env: str = "PointGoal2"
-  task_learner: str = "sac"
-  safety_learner: str = "ddpg"
-  chunks: int = 3
-  """Timed chunks per measurement (after one compile-and-warm-up chunk)."""
   seeds: tuple[int, ...] = (1, 3)
   """Seed counts to measure (vmapped in one program)."""
-  learner_updates: int = 200
-  """Updates per timed scan in the learner micro-benchmark (batch 256, 256x256)."""
-
-
-def _bench_learner(algo: str, obs_size: int, action_size: int, n: int) -> float:
-  """Updates/s of one learner at batch 256, 256x256 networks, batch drawn by index."""
-  from sgawp_jax import buffer as buf
-  from sgawp_jax import learners
-  from sgawp_jax.config import LearnerConfig
-  mod = learners.get(algo)
-  spec = learners.Spec(obs_size, action_size)
-  state = mod.init(jax.random.PRNGKey(0), spec,
-                   LearnerConfig(algo=algo, hidden=(256, 256), batch_size=256, conservative=True))
-  b = buf.init(10_000, obs_size, action_size)
-  b = b.replace(size=jnp.asarray(10_000, jnp.int32))
-
-  @jax.jit
-  def run(state, key):
-    def body(s, k):
-      k1, k2 = jax.random.split(k)
-      return mod.update(s, buf.sample(b, k1, 256), k2)[0], None
-    return jax.lax.scan(body, state, jax.random.split(key, n))[0]
-
-  state = jax.block_until_ready(run(state, jax.random.PRNGKey(1)))
-  t = time.time()
-  jax.block_until_ready(run(state, jax.random.PRNGKey(2)))
-  return n / (time.time() - t)
+  warm_steps: int = 48_000
+  """Env steps per seed trained before timing (the warm-up and learning start included)."""
+  chunks: int = 2
+  """Timed chunks of `log_every` env steps each."""
+  log_every: int = 16_000
 
 
 def bench_train_main(argv: Sequence[str]) -> None:
-  """`sgawp bench train --env NAME`: prints env-steps/s and updates/s."""
-  from sgawp_jax.train import Trainer, make_env
-  args = tyro.cli(BenchArgs, args=list(argv), prog="sgawp bench train")
-  env = make_env(args.env)
-  print(f"env {args.env}: obs {env.observation_size}, act {env.action_size}; "
-        f"{jax.devices()[0].device_kind}, {jax.device_count()} device(s)")
+  """`sgawp bench train`: env-steps/s per seed count, after `warm_steps` of training."""
+  import jax  # pylint: disable=g-import-not-at-top
+  import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
+  from sgawp_jax.loop import Trainer, make_env  # pylint: disable=g-import-not-at-top
+  a = tyro.cli(BenchArgs, args=list(argv), prog="sgawp bench train")
+  spec = algos.get(a.algo)
+  env = make_env(a.env)
+  print(f"{a.algo} on {a.env}: obs {env.observation_size}, act {env.action_size}; "
+        f"{jax.devices()[0].device_kind}, {jax.device_count()} device(s)", flush=True)
   base = None
-  for s in args.seeds:
-    cfg = make_config(args.task_learner, args.safety_learner, env=args.env, seeds=s,
-                      learning_starts=0)
-    tr = Trainer(env, cfg)
+  for s in a.seeds:
+    run = RunConfig(env=a.env, seeds=s, log_every=a.log_every, eval_every=a.log_every,
+                    checkpoint_every=a.log_every, total_steps=a.warm_steps)
+    cfg = spec.default()
+    tr = Trainer(spec.build(env, cfg, episode_length=None, eval_episodes=1), run)
     t = time.time()
-    carry, m = tr.chunk(tr.init())
-    jax.block_until_ready(m)
-    compile_s = time.time() - t
+    init, c_i = tr.compiled("init")
+    state = init()
+    warm, c_w = tr.compiled("warmup", state)
+    state = warm(state)
+    chunk, c_c = tr.compiled("chunk", state, jnp.int32(1))
+    per = a.log_every // tr.spi
+    todo = a.warm_steps // tr.spi - int(state.iteration)
+    if todo > 0:
+      state, _ = chunk(state, jnp.int32(todo))
+    jax.block_until_ready(state)
+    warm_s = time.time() - t
     t = time.time()
-    for _ in range(args.chunks):
-      carry, m = tr.chunk(carry)
-    jax.block_until_ready(m)
+    for _ in range(a.chunks):
+      state, row = chunk(state, jnp.int32(per))
+    jax.block_until_ready(row)
     dt = time.time() - t
-    steps = args.chunks * cfg.iters_per_chunk * cfg.steps_per_iter
-    ups = args.chunks * cfg.iters_per_chunk * cfg.updates_per_iter
-    sps = steps * s / dt
+    steps = a.chunks * per * tr.spi
     base = base or dt
-    print(f"{cfg.name} seeds={s}: {sps:,.0f} env-steps/s total ({steps / dt:,.0f} per seed), "
-          f"{ups * s / dt:,.0f} updates/s per learner, {dt / base:.2f}x the time of "
-          f"{args.seeds[0]} seed(s); config num_envs={cfg.num_envs}/policy, "
-          f"updates_per_iter={cfg.updates_per_iter}, hidden={cfg.task.hidden}, "
-          f"batch={cfg.task.batch_size}; first chunk incl. compile {compile_s:.1f}s")
-  for algo in sorted({args.task_learner, args.safety_learner}):
-    u = _bench_learner(algo, env.observation_size, env.action_size, args.learner_updates)
-    print(f"learner {algo} (conservative), batch 256, 256x256: {u:,.0f} updates/s")
+    ep = [float(x) for x in row["episode_cost"] if math.isfinite(float(x))]
+    print(f"{tr.alg.name} seeds={s}: {steps * s / dt:,.0f} env-steps/s total "
+          f"({steps / dt:,.0f} per seed), {dt / base:.2f}x the time of {a.seeds[0]} seed(s); "
+          f"timed after {a.warm_steps} trained steps per seed (compile "
+          f"{c_i + c_w + c_c:.1f} s, warm-up training {warm_s:.1f} s); last training "
+          f"episode cost {sum(ep) / len(ep) if ep else float('nan'):.1f}", flush=True)
