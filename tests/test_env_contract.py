@@ -43,9 +43,10 @@ def test_names_and_aliases():
     assert registry.resolve(f"Safety{name}-v0") == registry.resolve(name)
     assert registry.resolve(name).name == name
   assert envs.make("SafetyPointGoal0-v0").cfg == envs.make("PointGoal0").cfg
-  # Spec §7 sizes, e.g. CarGoal1 72, DoggoGoal1 104, CarPush2 88, DoggoButton0 88.
-  assert (OBS_SIZE["CarGoal1"], OBS_SIZE["DoggoGoal1"], OBS_SIZE["CarPush2"],
-          OBS_SIZE["DoggoButton0"]) == (72, 104, 88, 88)
+  # Spec §7 sizes, read off built env objects (the table OBS_SIZE is checked per env below).
+  sizes = {n: envs.make(n, backend="mjx").observation_size
+           for n in ("CarGoal1", "DoggoGoal1", "CarPush2", "DoggoButton0")}
+  assert sizes == {"CarGoal1": 72, "DoggoGoal1": 104, "CarPush2": 88, "DoggoButton0": 88}
 
 
 def test_robot_overrides_and_variant():

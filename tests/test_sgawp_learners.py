@@ -11,6 +11,7 @@ import pytest
 
 from sgawp_jax import buffer as buf
 from sgawp_jax import learners
+from sgawp_jax.networks import sample_tanh_gaussian
 from sgawp_jax.config import LearnerConfig
 from sgawp_jax.testing import ConstrainedBandit
 
@@ -49,7 +50,21 @@ def test_termination_stops_bootstrap_truncation_does_not(algo):
   _, aux_term = mod.critic_loss(st.critic_params, st, _batch(terminated=True), key)
   _, aux_trunc = mod.critic_loss(st.critic_params, st, _batch(truncated=True), key)
   np.testing.assert_allclose(aux_term["target"], 0.7 - 1.0, rtol=1e-6)  # y = r - c exactly
-  assert abs(float(aux_trunc["target"]) - (0.7 - 1.0)) > 1e-6  # bootstraps through the cut
+  # Truncated: y = r - c + gamma * V'(s') with V' the target critic at the next action.
+  b = _batch(truncated=True)
+  _, critic = mod._nets(cfg, SPEC)
+  if algo == "ddpg":
+    actor, _ = mod._nets(cfg, SPEC)
+    next_v = critic.apply(st.target_critic_params, b.next_obs,
+                          actor.apply(st.target_actor_params, b.next_obs))[0]
+  else:  # the same key draws the same next action inside critic_loss
+    actor, _ = mod._nets(cfg, SPEC)
+    mean, log_std = actor.apply(st.actor_params, b.next_obs)
+    a, logp = sample_tanh_gaussian(mean, log_std, key)
+    next_v = (critic.apply(st.target_critic_params, b.next_obs, a).min(0)
+              - jnp.exp(st.log_alpha) * logp)
+  np.testing.assert_allclose(aux_trunc["target"], jnp.mean(0.7 - 1.0 + 0.9 * next_v), rtol=1e-5)
+  assert abs(float(aux_trunc["target"]) - (0.7 - 1.0)) > 1e-4
 
 
 @pytest.mark.parametrize("algo", ["sac", "ddpg"])
