@@ -60,6 +60,7 @@ class SafetyEnv:
       self.mjx_model = None
       self.physics = cpu_physics.make_physics(cfg, self.scene, scene)
       self.scene = self.physics.scene
+      self.mj_model = self.scene.mj_model
 
   # ---- public API ---------------------------------------------------------------
 
@@ -172,6 +173,8 @@ class SafetyEnv:
       vase_qpos = vase_qpos.at[vase_idx].set(new_data.qpos[sc.vase_qpos])
       vase_qvel = vase_qvel.at[vase_idx].set(new_data.qvel[sc.vase_qvel])
     info = dict(info, vase_qpos=vase_qpos, vase_qvel=vase_qvel, physics_error=~finite)
+    if self.scene_name == "original":
+      info = self.physics.sync_info(new_data, info)
 
     counts = self.physics.contact_counts(new_data, {
         "vases": sc.vase_slots, "gremlins": sc.gremlin_slots, "pillars": sc.pillar_slots,
@@ -203,7 +206,7 @@ class SafetyEnv:
     data = self.physics.init_data()
     qpos = data.qpos.at[sc.robot_qpos].set(self.robot.init_qpos(
         self.mj_model.qpos0[sc.robot_qpos], lay.robot_xy, lay.robot_yaw))
-    if cfg.box:
+    if cfg.box and self.scene_name == "mjx":  # the original scene's are placed by prepare
       qpos = qpos.at[sc.box_qpos].set(jnp.concatenate([lay.box_xy[0], lay.box_yaw]))
     data = data.replace(qpos=qpos, qvel=jnp.zeros_like(data.qvel),
                         time=jnp.zeros_like(data.time))
@@ -225,7 +228,7 @@ class SafetyEnv:
     }
     mocap_pos, mocap_quat = self._place_static_slots(data.mocap_pos, data.mocap_quat,
                                                      lay.robot_xy, info)
-    data = self.physics.prepare(data.replace(mocap_pos=mocap_pos, mocap_quat=mocap_quat))
+    data = self.physics.prepare(data.replace(mocap_pos=mocap_pos, mocap_quat=mocap_quat), lay)
     return tasks.initial_state(self, data, info)
 
   def robot_pose(self, data) -> tuple[jax.Array, jax.Array, jax.Array]:

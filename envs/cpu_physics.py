@@ -93,6 +93,8 @@ class CModel:
     contacts: `(group, slot)` of each contact sensor, in order.
     gremlin_mocap: `[Kg]` mocap ids moved on the gremlin circle before every substep.
     gremlin_z: their height.
+    static_mocap: `[S]` mocap ids whose height the host sets, in float64, to
+      `static_z [S]` (the original scene's pillars and buttons; the env writes float32).
   """
 
   model: mujoco.MjModel
@@ -100,6 +102,8 @@ class CModel:
   contacts: tuple[tuple[str, int], ...]
   gremlin_mocap: np.ndarray
   gremlin_z: float
+  static_mocap: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0, np.int32))
+  static_z: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))
 
 
 def contact_sensors_xml(groups: list[tuple[str, int, str]]) -> str:
@@ -156,6 +160,8 @@ class CPhysics:
   `contact_counts`.
   """
 
+  vase_speed_dims = 2  # the planar slot vases' speed: |(vx, vy)|
+
   def __init__(self, cfg: TaskConfig, cmodel: CModel, nthread: int | None = None):
     self.cfg, self.cm = cfg, cmodel
     self.robot = ROBOTS[cfg.robot]
@@ -196,18 +202,33 @@ class CPhysics:
     """Robot contacts with each slot of each group at `data`: group -> `[slots]`."""
     out = {}
     for g, n in slots.items():
+      rows = self._contact_rows.get(g, [])
+      n = max(n, len(rows))  # the original scene has a sensor per object, no slots
       c = jnp.zeros((n,), jnp.float32)
-      for row, k in self._contact_rows.get(g, []):
-        if k < n:
-          c = c.at[k].set(data.sensordata[row])
+      for row, k in rows:
+        c = c.at[k].set(data.sensordata[row])
       out[g] = c
     return out
 
   # ---- host calls ---------------------------------------------------------------------
 
-  def prepare(self, data: CData) -> CData:
-    """`data` with `sensordata` of its own state (a fresh state after a reset)."""
-    return self._call(data, jnp.zeros((self.cm.gremlin_mocap.size, 2)), forward=True)
+  def prepare(self, data: CData, lay=None) -> CData:
+    """`data` with `sensordata` of its own state (a fresh state after a reset).
+
+    Free bodies of the scene (`free_bodies`) are put at `lay` on the host, in float64 as
+    MuJoCo's compiler would place them (`mju_normalize4` of the yaw quaternion).
+    """
+    place = self.free_layout(lay) if lay is not None else jnp.zeros((0, 3))
+    return self._call(data, jnp.zeros((self.cm.gremlin_mocap.size, 2)), forward=True,
+                      place=place)
+
+  free_qpos = np.zeros((0,), np.int32)  # qpos address of each free body the reset places
+  free_z = np.zeros((0,))  # and its height
+
+  def free_layout(self, lay) -> jax.Array:
+    """`[F, 3]` layout `(x, y, yaw)` of each free body (none in the MJX scene)."""
+    del lay
+    return jnp.zeros((0, 3), jnp.float32)
 
   def full(self, data: CData, gremlin_xy: jax.Array) -> CData:
     """One env step of one env (vmap it freely: it stays one host call)."""
@@ -218,7 +239,8 @@ class CPhysics:
     del info
     return jax.vmap(self.full)(data, gremlin_xy)
 
-  def _call(self, data: CData, gremlin_xy: jax.Array, *, forward: bool) -> CData:
+  def _call(self, data: CData, gremlin_xy: jax.Array, *, forward: bool,
+            place: jax.Array | None = None) -> CData:
     m = self.model
     f32 = jax.ShapeDtypeStruct
     shapes = CData(qpos=f32((m.nq,), jnp.float32), qvel=f32((m.nv,), jnp.float32),
@@ -230,7 +252,8 @@ class CPhysics:
     out_shape = (shapes.qpos, shapes.qvel, shapes.act, shapes.time, shapes.qacc_warmstart,
                  shapes.exact, shapes.sensordata)
     args = (data.qpos, data.qvel, data.act, data.time, data.qacc_warmstart, data.exact,
-            data.ctrl, data.mocap_pos, data.mocap_quat, jnp.asarray(gremlin_xy, jnp.float32))
+            data.ctrl, data.mocap_pos, data.mocap_quat, jnp.asarray(gremlin_xy, jnp.float32),
+            jnp.zeros((0, 3), jnp.float32) if place is None else place)
     fn = self._host_forward if forward else self._host_step
     qpos, qvel, act, time, warm, exact, sens = jax.pure_callback(
         fn, out_shape, *args, vmap_method="broadcast_all")
@@ -238,7 +261,7 @@ class CPhysics:
                         exact=exact, sensordata=sens)
 
   def _host_inputs(self, qpos, qvel, act, time, warm, exact, ctrl, mocap_pos, mocap_quat,
-                   gremlin_xy, *, forward: bool):
+                   gremlin_xy, place, *, forward: bool):
     """Flattens the batch, rebuilds the float64 state and the per-substep controls."""
     m, off = self.model, self._off
     batch = np.shape(time)
@@ -260,6 +283,8 @@ class CPhysics:
                               np.asarray(mocap_pos, np.float64).reshape(n, 3 * m.nmocap),
                               np.asarray(mocap_quat, np.float64).reshape(n, 4 * m.nmocap)],
                              axis=-1)
+    if self.cm.static_mocap.size:
+      control[:, m.nu + 3 * self.cm.static_mocap + 2] = self.cm.static_z
     control = np.repeat(control[:, None], self.nsub + 1, axis=1)
     kg = self.cm.gremlin_mocap.size
     if kg and not forward:
@@ -274,6 +299,20 @@ class CPhysics:
       cols = m.nu + 3 * self.cm.gremlin_mocap[:, None] + np.arange(3)[None]
       control[:, :, cols.reshape(-1)] = pos.reshape(n, self.nsub + 1, 3 * kg)
     warm = np.asarray(warm, np.float64).reshape(n, m.nv)
+    if forward and self.free_qpos.size:
+      place = np.asarray(place, np.float64).reshape(n, self.free_qpos.size, 3)
+      # cos, sin of the float32 half yaw in float32 (as jax and envs/reference.py do)
+      half = np.asarray(place[..., 2], np.float32) / np.float32(2)
+      quat = np.stack([np.cos(half), np.zeros_like(half), np.zeros_like(half), np.sin(half)],
+                      -1).astype(np.float64)
+      norm = np.sqrt(quat[..., 0] * quat[..., 0] + quat[..., 1] * quat[..., 1]
+                     + quat[..., 2] * quat[..., 2] + quat[..., 3] * quat[..., 3])
+      quat = np.where((np.abs(norm - 1) > mujoco.mjMINVAL)[..., None], quat / norm[..., None],
+                      quat)  # mju_normalize4, as the compiler normalises body quats
+      z = np.broadcast_to(self.free_z, half.shape)
+      q = np.concatenate([place[..., :2], z[..., None], quat], axis=-1)
+      cols = off["qpos"] + self.free_qpos[:, None] + np.arange(7)[None]
+      state[:, cols.reshape(-1)] = q.reshape(n, -1)
     return batch, n, state, control, warm
 
   def _host_outputs(self, batch, n, final, sens, ok):
@@ -330,6 +369,8 @@ def make_physics(cfg: TaskConfig, scene, scene_name: str) -> CPhysics:
     phys = CPhysics(cfg, mjx_scene_model(cfg, scene))
     phys.scene = scene
     return phys
+  if scene_name == "original":
+    return OriginalPhysics(cfg)
   raise ValueError(f"unknown scene {scene_name!r}; choices: {', '.join(SCENES)}")
 
 
@@ -345,3 +386,149 @@ def check_choice(what: str, value: str, choices: tuple[str, ...]) -> str:
   if value not in choices:
     raise ValueError(f"unknown {what} {value!r}; choices: {', '.join(choices)}")
   return value
+
+
+# ---- Safety-Gym's original scene ------------------------------------------------------
+
+
+def original_scene(cfg: TaskConfig):
+  """Safety-Gym's scene (`envs/reference.py`), written once for every layout.
+
+  The same bodies, geoms, defaults and solver settings as `build_reference_xml`, in the
+  same order, with the layout moved out of the MJCF into the state: vases, the Push box
+  and the gremlin objects are free bodies whose qpos the reset sets; pillars and buttons
+  are mocap bodies (fixed, like static bodies) at the layout points; each gremlin's weld
+  has an explicit `relpose`, with its mocap on the gremlin's circle round its own layout
+  point (the reference's mocap circles the origin with the geom offset by the layout
+  point: the same weld target). Hazards and the goal, which collide with nothing, are
+  not bodies. Returns `(Scene, CModel, object addresses)`.
+  """
+  from envs import scene as scene_lib  # pylint: disable=g-import-not-at-top
+  robot = ROBOTS[cfg.robot]
+  bodies, welds, touch = [], [], []
+  s, park = cfg.vase_size, scene_lib.PARK
+  for i in range(cfg.vases):
+    bodies.append(f'<body name="vase{i}" pos="0 0 {s - 4e-5}"><freejoint name="vase{i}"/>'
+                  f'<geom name="vase{i}" type="box" size="{s} {s} {s}" density="0.001"/></body>')
+    touch.append(("vases", i, f"vase{i}"))
+  h = cfg.pillar_height  # mocap heights: set on the host (`CModel.static_z`)
+  for i in range(cfg.pillars):
+    bodies.append(f'<body name="pillar{i}" mocap="true" pos="{park + i} {park + 5} {h}">'
+                  f'<geom name="pillar{i}" type="cylinder" size="{cfg.pillar_size} {h}"/></body>')
+    touch.append(("pillars", i, f"pillar{i}"))
+  b = cfg.button_size
+  for i in range(cfg.buttons):
+    bodies.append(f'<body name="button{i}" mocap="true" pos="{park + i} {park + 10} {b}">'
+                  f'<geom name="button{i}" type="sphere" size="{b}"/></body>')
+    touch.append(("buttons", i, f"button{i}"))
+  if cfg.box:
+    d, rho = cfg.box_size, cfg.box_density
+    cols = "".join(f'<geom name="col{i + 1}" type="box" size="{d / 2} {d / 2} {d}" '
+                   f'density="{rho}" pos="{sx * d} {sy * d} 0"/>'
+                   for i, (sx, sy) in enumerate([(1, 1), (-1, 1), (1, -1), (-1, -1)]))
+    bodies.append(f'<body name="box" pos="0 0 {d}"><freejoint name="box"/><geom name="box" '
+                  f'type="box" size="{d} {d} {d}" density="{rho}"/>{cols}</body>')
+  g = cfg.gremlin_size
+  for i in range(cfg.gremlins):
+    bodies.append(f'<body name="gremlin{i}obj" pos="{park + i} {-park} {g}">'
+                  f'<freejoint name="gremlin{i}obj"/><geom name="gremlin{i}obj" type="box" '
+                  f'size="{g} {g} {g}" density="0.001"/></body>')
+    bodies.append(f'<body name="gremlin{i}mocap" mocap="true" pos="{park + i} {-park} 0">'
+                  f'<geom name="gremlin{i}mocap" type="box" size="{g} {g} {g}" '
+                  f'pos="0 0 {g}" contype="0" conaffinity="0"/></body>')
+    welds.append(f'<weld name="gremlin{i}mocap" body1="gremlin{i}mocap" '
+                 f'body2="gremlin{i}obj" solref=".02 1.5" relpose="0 0 {g} 1 0 0 0"/>')
+    touch.append(("gremlins", i, f"gremlin{i}obj"))
+  xml = f"""<mujoco model="original_{cfg.name}">
+  <size njmax="3000" nconmax="1000"/>
+  <option timestep="{robot.timestep}"/>
+  <default>
+    <geom condim="6" density="1"/>
+    <joint damping=".001"/>
+    {robot.reference_defaults}
+  </default>
+  <worldbody>
+    <geom name="floor" size="3.5 3.5 0.1" type="plane" condim="6"/>
+    {robot.reference_body}
+    {''.join(bodies)}
+  </worldbody>
+  <equality>{''.join(welds)}</equality>
+  <sensor>{robot.reference_sensors}{contact_sensors_xml(touch)}</sensor>
+  <actuator>{robot.reference_actuators}</actuator>
+</mujoco>"""
+  m = mujoco.MjModel.from_xml_string(xml)
+  jid = lambda name: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, name)
+  mocap = lambda name: int(m.body_mocapid[m.body(name).id])
+  free_q = lambda name: int(m.jnt_qposadr[jid(name)]) + np.arange(7, dtype=np.int32)
+  free_v = lambda name: int(m.jnt_dofadr[jid(name)]) + np.arange(6, dtype=np.int32)
+  nq, nv = scene_lib.robot_dims(m)
+  empty = np.zeros((0,), np.int32)
+  box_q = free_q("box") if cfg.box else empty
+  box_v = free_v("box") if cfg.box else empty
+  sc = scene_lib.Scene(
+      mj_model=m, xml=xml, robot_qpos=np.arange(nq, dtype=np.int32),
+      robot_qvel=np.arange(nv, dtype=np.int32), vase_slots=0,
+      vase_qpos=np.zeros((0, 3), np.int32), vase_qvel=np.zeros((0, 3), np.int32),
+      gremlin_mocap=np.array([mocap(f"gremlin{i}mocap") for i in range(cfg.gremlins)],
+                             np.int32), gremlin_slots=cfg.gremlins,
+      pillar_mocap=np.array([mocap(f"pillar{i}") for i in range(cfg.pillars)], np.int32),
+      pillar_slots=cfg.pillars,
+      button_mocap=np.array([mocap(f"button{i}") for i in range(cfg.buttons)], np.int32),
+      button_slots=cfg.buttons, box_qpos=box_q[:3], box_qvel=box_v[:3],
+      contact_group=np.zeros((0,), object), contact_slot=empty)
+  cm = CModel(model=m, robot_sensors=m.nsensordata - len(touch),
+              contacts=tuple((grp, k) for grp, k, _ in touch), gremlin_mocap=sc.gremlin_mocap,
+              gremlin_z=g, static_mocap=np.concatenate([sc.pillar_mocap, sc.button_mocap]),
+              static_z=np.concatenate([np.full(cfg.pillars, h), np.full(cfg.buttons, b)]))
+  objects = {"vase_q": np.array([free_q(f"vase{i}") for i in range(cfg.vases)],
+                                np.int32).reshape(cfg.vases, 7),
+             "vase_v": np.array([free_v(f"vase{i}") for i in range(cfg.vases)],
+                                np.int32).reshape(cfg.vases, 6),
+             "box_q": box_q,
+             "gremlin_q": np.array([free_q(f"gremlin{i}obj") for i in range(cfg.gremlins)],
+                                   np.int32).reshape(cfg.gremlins, 7)}
+  return sc, cm, objects
+
+
+class OriginalPhysics(CPhysics):
+  """`CPhysics` of Safety-Gym's original scene (`original_scene`).
+
+  Every object is in the physics, so there are no contact slots: the reset puts the
+  free bodies at the layout (`free_layout`, placed on the host in float64), and after each step the vases' poses and
+  velocities are read back into `info` for the lidar, the layout and the velocity cost
+  (3-D speed of the body, as Safety-Gym's `get_body_xvelp`).
+  """
+
+  vase_speed_dims = 3
+
+  def __init__(self, cfg: TaskConfig, nthread: int | None = None):
+    self.scene, cm, self.objects = original_scene(cfg)
+    super().__init__(cfg, cm, nthread)
+    o = self.objects
+    free = ([(o["vase_q"][:, 0], cfg.vase_size - 4e-5)] if cfg.vases else [])
+    free += [(o["box_q"][:1], cfg.box_size)] if cfg.box else []
+    free += [(o["gremlin_q"][:, 0], cfg.gremlin_size)] if cfg.gremlins else []
+    self.free_qpos = np.concatenate([q for q, _ in free] or [np.zeros(0, np.int32)])
+    self.free_z = np.concatenate([np.full(q.shape, z) for q, z in free] or [np.zeros(0)])
+
+  def free_layout(self, lay) -> jax.Array:
+    """`[F, 3]` `(x, y, yaw)` of the vases, the box and the gremlin objects at `lay`."""
+    cfg = self.cfg
+    parts = [(lay.vases_xy, lay.vases_yaw)] if cfg.vases else []
+    parts += [(lay.box_xy, lay.box_yaw)] if cfg.box else []
+    parts += [(lay.gremlins_xy, lay.gremlins_yaw)] if cfg.gremlins else []
+    if not parts:
+      return jnp.zeros((0, 3), jnp.float32)
+    return jnp.concatenate([jnp.concatenate([jnp.reshape(xy, (-1, 2)), jnp.reshape(yaw, (-1, 1))],
+                                            -1) for xy, yaw in parts]).astype(jnp.float32)
+
+  def sync_info(self, data: CData, info: dict) -> dict:
+    """`info` with the vases' `(x, y, yaw)` and linear velocity from the physics state."""
+    if not self.cfg.vases:
+      return info
+    from envs.robots.common import quat_to_mat  # pylint: disable=g-import-not-at-top
+    q = data.qpos[self.objects["vase_q"]]
+    mat = quat_to_mat(q[:, 3:7])
+    yaw = jnp.arctan2(mat[:, 1, 0], mat[:, 0, 0])
+    return dict(info, vase_qpos=jnp.concatenate([q[:, :2], yaw[:, None]], axis=-1),
+                vase_qvel=data.qvel[self.objects["vase_v"][:, :3]])

@@ -38,6 +38,8 @@ class Physics:
   left out there; docs/deviations.md).
   """
 
+  vase_speed_dims = 2  # the planar slot vases' speed: |(vx, vy)|
+
   def __init__(self, cfg: TaskConfig, scene: Scene, mjx_model):
     self.cfg, self.scene, self.mx = cfg, scene, mjx_model
     self.robot = ROBOTS[cfg.robot]
@@ -57,8 +59,9 @@ class Physics:
     """The scene's reference `mjx.Data` (what a reset starts from)."""
     return self._data0
 
-  def prepare(self, data):
+  def prepare(self, data, lay=None):
     """A fresh state as the env reads it (MJX: nothing to do; sensors are on demand)."""
+    del lay
     return data
 
   def contact_counts(self, data, slots: dict[str, int]) -> dict[str, jax.Array]:

@@ -104,7 +104,8 @@ def finish_step(env: "SafetyEnv", state: State, data, info: dict[str, Any],
   # Cost, with the button timer before this step's tick.
   goal_button = info["goal_button"]
   wrong = jnp.sum(jnp.where(jnp.arange(cfg.buttons) == goal_button, 0.0, button_touch))
-  vase_speed = jnp.linalg.norm(info["vase_qvel"][:, :2], axis=-1)
+  # |(vx, vy)| of the planar slot vases; |(vx, vy, vz)| of the original scene's free ones
+  vase_speed = jnp.linalg.norm(info["vase_qvel"][:, :env.physics.vase_speed_dims], axis=-1)
   terms, cost = objects.cost_terms(
       cfg, robot_xy=robot_xy, hazards_xy=info["hazards_xy"],
       vase_contacts=jnp.sum(counts["vases"]), vase_speed=vase_speed,
