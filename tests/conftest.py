@@ -23,6 +23,14 @@ import dataclasses
 import os
 from typing import Any, Callable
 
+# One persistent XLA cache for the whole suite (both xdist workers and the subprocesses
+# tests start): a program compiled by one test or worker is loaded, not compiled, by the
+# next. It lives in the checkout (gitignored), so a fresh clone starts cold.
+_XLA_CACHE = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", ".pytest_cache", "xla")
+os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.path.normpath(_XLA_CACHE))
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "1")
+os.environ.setdefault("SGAWP_COMPILE_CACHE", os.environ["JAX_COMPILATION_CACHE_DIR"])
+
 import chex
 import jax
 import jax.numpy as jnp
