@@ -19,7 +19,9 @@ Mapping of one (unbatched) step:
   report `episode_cost` next to `episode_reward`.
 
 brax's auto-reset replays each env's *first* state (cached reset): every episode of an
-env index starts from the same layout. Use `envs.wrappers` for fresh layouts.
+env index starts from the same layout. `wrap_fresh_layouts` (pass it as brax's
+`wrap_env_fn`) resets finished envs with a freshly drawn layout instead, as
+`envs.wrappers` does.
 
 Pinned-stack shim: brax 0.14.2's `ppo`/`sac`/`apg` trainers call
 `jax.device_put_replicated`, which jax 0.10 removed (its module `__getattr__` raises).
@@ -105,9 +107,51 @@ class BraxEnv(brax_base.Env):
                            metrics=metrics, info=info)
 
 
+class FreshAutoResetWrapper(brax_base.Wrapper):
+  """brax auto-reset that draws a *new* layout for each finished env (batched env).
+
+  Each env keeps its own reset key in `info["reset_key"]` (`[N, 2]`), split on every
+  reset, so the layouts do not depend on which other envs finished. The reset runs under
+  one `lax.cond` on `any(done)`: episodes mostly end together at the time limit.
+  """
+
+  def reset(self, rng: jax.Array) -> brax_base.State:
+    state = self.env.reset(rng)
+    state.info["reset_key"] = jax.vmap(lambda k: jax.random.fold_in(k, 1))(rng)
+    return state
+
+  def step(self, state: brax_base.State, action: jax.Array) -> brax_base.State:
+    if "steps" in state.info:
+      state.info.update(steps=jnp.where(state.done, 0, state.info["steps"]))
+    state = self.env.step(state.replace(done=jnp.zeros_like(state.done)), action)
+
+    def fresh(s: brax_base.State) -> brax_base.State:
+      keys = jax.vmap(lambda k: jax.random.split(k))(s.info["reset_key"])  # [N, 2, 2]
+      new = self.env.reset(keys[:, 0])
+      pick = lambda n, o: jnp.where(
+          jnp.reshape(s.done, s.done.shape + (1,) * (n.ndim - 1)) > 0, n, o)
+      info = dict(s.info, reset_key=jnp.where(s.done[:, None] > 0, keys[:, 1],
+                                              s.info["reset_key"]))
+      return s.replace(pipeline_state=jax.tree.map(pick, new.pipeline_state, s.pipeline_state),
+                       obs=pick(new.obs, s.obs), info=info)
+
+    return jax.lax.cond(jnp.any(state.done > 0), fresh, lambda s: s, state)
+
+
+def wrap_fresh_layouts(env: brax_base.Env, episode_length: int = 1000, action_repeat: int = 1,
+                       randomization_fn=None) -> brax_base.Env:
+  """brax's training wrappers (vmap, episode, auto-reset) with fresh layouts on reset:
+  a drop-in `wrap_env_fn` for `brax.training.agents.ppo.train` and friends."""
+  if randomization_fn is not None:
+    raise ValueError("wrap_fresh_layouts draws layouts itself; randomization_fn is unsupported")
+  from brax.envs.wrappers import training as bt  # pylint: disable=g-import-not-at-top
+  return FreshAutoResetWrapper(bt.EpisodeWrapper(bt.VmapWrapper(env), episode_length,
+                                                 action_repeat))
+
+
 def to_brax(env: SafetyEnv) -> BraxEnv:
   """`env` behind brax's `Env` interface."""
   return BraxEnv(env)
 
 
-__all__ = ["BraxEnv", "to_brax"]
+__all__ = ["BraxEnv", "FreshAutoResetWrapper", "to_brax", "wrap_fresh_layouts"]

@@ -5,6 +5,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 from brax.envs import base as brax_base
 
 import envs
@@ -56,3 +57,28 @@ def test_ppo_train_runs_on_point_goal0():
   obs = jnp.zeros((3, env.observation_size))
   action, _ = policy(obs, jax.random.PRNGKey(1))
   assert action.shape == (3, env.action_size) and bool(jnp.all(jnp.abs(action) <= 1))
+
+
+@pytest.mark.slow  # two MJX compiles under brax's wrappers: ~1-3 min here
+def test_fresh_layout_wrapper_draws_new_layouts_where_brax_replays():
+  from brax.envs.wrappers import training as bt  # pylint: disable=g-import-not-at-top
+  from envs.brax_compat import wrap_fresh_layouts  # pylint: disable=g-import-not-at-top
+
+  base = envs.to_brax(envs.make("PointGoal0", backend="mjx"))
+  keys = jax.random.split(jax.random.PRNGKey(0), 3)
+  act = jnp.zeros((3, base.action_size))
+  goals = {}
+  for name, wrapped in (("fresh", wrap_fresh_layouts(base, episode_length=2)),
+                        ("brax", bt.wrap(base, episode_length=2))):
+    reset, step = jax.jit(wrapped.reset), jax.jit(wrapped.step)
+    s = reset(keys)
+    seen = [np.asarray(s.pipeline_state.info["goal_xy"])]
+    for _ in range(2):  # two episodes of 2 steps
+      s = step(step(s, act), act)
+      assert np.all(np.asarray(s.done) == 1.0)
+      seen.append(np.asarray(s.pipeline_state.info["goal_xy"]))
+    goals[name] = seen
+  assert all(np.array_equal(g, goals["brax"][0]) for g in goals["brax"])  # brax replays
+  f = goals["fresh"]
+  assert not np.allclose(f[0], f[1]) and not np.allclose(f[1], f[2])  # new layouts
+  assert np.array_equal(f[0], goals["brax"][0])  # same first layout from the same keys
