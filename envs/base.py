@@ -102,7 +102,32 @@ class SafetyEnv:
     return self._reset_from(key, layout, jnp.array(True))
 
   def step(self, state: State, action: jax.Array) -> State:
-    """One env step: `num_steps_physics` MJX substeps, then reward, cost and obs."""
+    """One env step: `num_steps_physics` physics substeps, then reward, cost and obs.
+
+    `vmap(step)` is `step_batch` (a `jax.custom_batching.custom_vmap` rule), so the
+    natural `jax.jit(jax.vmap(env.step))` gets the batched fast path too; `step_single`
+    is the plain per-env step, whose vmap is the reference for `step_batch`.
+    """
+    return self._step_vmap(state, action)
+
+  def _step_vmap(self, state: State, action: jax.Array) -> State:
+    step = self.__dict__.get("_custom_step")
+    if step is None:
+      step = jax.custom_batching.custom_vmap(self.step_single)
+
+      @step.def_vmap
+      def _rule(axis_size, in_batched, state, action):  # pylint: disable=unused-variable
+        state_b, action_b = in_batched
+        grow = lambda x, b: x if b else jnp.broadcast_to(x, (axis_size,) + jnp.shape(x))
+        state = jax.tree.map(grow, state, state_b)
+        out = self.step_batch(state, grow(action, action_b))
+        return out, jax.tree.map(lambda _: True, out)
+
+      self._custom_step = step
+    return step(state, action)
+
+  def step_single(self, state: State, action: jax.Array) -> State:
+    """One env step of one env (`step` without the batching rule)."""
     data, aux = self._pre_physics(state, action)
     new_data = self.physics.full(data, aux["gremlin_xy"])
     new, success, key = self._post_physics(state, data, new_data, aux)

@@ -40,7 +40,7 @@ def setup(request):
   qpos = state.data.qpos.at[:4, :start.shape[1]].set(start)
   state = state.replace(data=state.data.replace(qpos=qpos))
   action = jnp.tile(jnp.array([drive]), (N, 1))
-  full = jax.jit(jax.vmap(env.step))
+  full = jax.jit(jax.vmap(env.step_single))
   from conftest import _traced_once  # pylint: disable=g-import-not-at-top
   batch = jax.jit(_traced_once(env.step_batch, f"step_batch_{request.param}"))
   return env, state, action, full, batch
