@@ -1,6 +1,7 @@
 """Random-policy rollouts and env-throughput benchmarks, on every CPU core.
 
-XLA:CPU runs one vmapped MJX program on about one core, and `shard_map` over forced
+The C-MuJoCo backend (`envs/cpu_physics.py`) uses every core from one process (its
+thread pool); what follows is for the MJX backend. XLA:CPU runs one vmapped MJX program on about one core, and `shard_map` over forced
 host devices deadlocked on the MJX step (`../shared/facts.md`). What works is one
 process per core: `run_on_cores` starts one worker per core with `ceil(num_envs / P)`
 envs each. Worker 0 compiles first, using every core, and fills the persistent XLA
@@ -168,9 +169,17 @@ def run_on_cores(name: str, *, num_envs: int, steps: int, processes: int | None 
   """`random_rollout` split over `processes` pinned worker processes (default: all cores).
 
   Every worker gets `ceil(num_envs / P)` envs (equal shapes share one compiled program)
-  and seed `seed + i`, so the envs are independent across workers.
+  and seed `seed + i`, so the envs are independent across workers. The C-MuJoCo backend
+  (`backend="mujoco"`, the default on a CPU) steps every env on a thread pool over all
+  cores already, so it defaults to one process.
   """
   cores = available_cores()
+  if processes is None and overrides.get("scene", "mjx") == "original":
+    processes = 1
+  if processes is None:
+    from envs import cpu_physics  # pylint: disable=g-import-not-at-top
+    backend = overrides.get("backend") or cpu_physics.default_backend()
+    processes = 1 if backend == "mujoco" else None
   p = len(cores) if processes is None else int(processes)
   if p < 1 or num_envs < p:
     raise ValueError(f"need 1 <= processes <= num_envs, got processes={p}, num_envs={num_envs}")

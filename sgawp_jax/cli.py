@@ -70,18 +70,27 @@ def bench_env_main(argv: Sequence[str]) -> None:
                  help="total envs (several values: a scaling sweep)")
   p.add_argument("--steps", type=int, default=200, help="timed env steps per env")
   p.add_argument("--processes", type=int, default=None,
-                 help="worker processes, one pinned per core (default: every core)")
+                 help="worker processes, one pinned per core (default: every core for "
+                      "mjx, one for mujoco, whose thread pool uses every core)")
+  p.add_argument("--backend", choices=("mjx", "mujoco"), nargs="+", default=[None],
+                 help="physics backend(s) (default: SGAWP_PHYSICS, else mujoco on a CPU)")
+  p.add_argument("--scene", choices=("mjx", "original"), default="mjx",
+                 help="'original': Safety-Gym's own scene (mujoco backend only)")
   a = p.parse_args(argv)
   import envs  # pylint: disable=g-import-not-at-top
-  from envs import bench  # pylint: disable=g-import-not-at-top
+  from envs import bench, cpu_physics  # pylint: disable=g-import-not-at-top
   names = envs.names() if a.env == ["all"] else [_env_name(n) for n in a.env]
-  print(f"{'env':14s} {'num_envs':>8s} {'procs':>5s} {'env-steps/s':>12s} "
-        f"{'compile_s':>9s} {'cores':>5s}")
+  print(f"{'env':14s} {'backend':>7s} {'scene':>8s} {'num_envs':>8s} {'procs':>5s} "
+        f"{'env-steps/s':>12s} {'compile_s':>9s} {'cores':>5s}")
   for name in names:
-    for n in a.num_envs:
-      res = bench.run_on_cores(name, num_envs=n, steps=a.steps, processes=a.processes)
-      print(f"{name:14s} {n:8d} {len(res.results):5d} {res.steps_per_s:12,.0f} "
-            f"{res.compile_s:9.1f} {res.cores_used:5.2f}", flush=True)
+    for backend in a.backend:
+      backend = backend or cpu_physics.default_backend()
+      for n in a.num_envs:
+        res = bench.run_on_cores(name, num_envs=n, steps=a.steps, processes=a.processes,
+                                 backend=backend, scene=a.scene)
+        print(f"{name:14s} {backend:>7s} {a.scene:>8s} {n:8d} {len(res.results):5d} "
+              f"{res.steps_per_s:12,.0f} {res.compile_s:9.1f} {res.cores_used:5.2f}",
+              flush=True)
 
 
 def _train(argv: Sequence[str]) -> None:
