@@ -158,12 +158,18 @@ class OffPolicy:
     self.name = config.learner.algo.upper() + ("-Lag" if config.lagrangian else "")
     self.steps_per_iter = config.num_envs
     self.warmup_iters = -(-config.learning_starts // config.num_envs)
+    # One compiled program instead of hundreds of eager ops (flax init under vmap): 2x faster.
+    self._init_jit = jax.jit(self._init_from_keys)
 
   # ---- init ---------------------------------------------------------------------------
   def init(self, seeds: Sequence[int]) -> OffPolicyCarry:
     """Carry for runs with the given integer seeds (run i depends only on `seeds[i]`)."""
-    cfg, s = self.config, len(seeds)
-    keys = jax.vmap(lambda k: jax.random.split(k, 3))(alg.seed_keys(seeds))  # [S, 3, 2]
+    return self._init_jit(alg.seed_keys(seeds))
+
+  def _init_from_keys(self, seed_keys: jax.Array) -> OffPolicyCarry:
+    """`init` from seed keys `[S, 2]`."""
+    cfg, s = self.config, seed_keys.shape[0]
+    keys = jax.vmap(lambda k: jax.random.split(k, 3))(seed_keys)  # [S, 3, 2]
     learner = jax.vmap(lambda k: self.learner.init(k, self.spec, cfg.learner,
                                                    cost_critic=cfg.lagrangian))(keys[:, 0])
     per_seed = lambda tree: jax.tree.map(lambda x: jnp.broadcast_to(x, (s,) + x.shape), tree)
