@@ -145,7 +145,7 @@ Policy = tuple[Callable[[Any, jax.Array], jax.Array], Any]
 
 
 def evaluate_policies(env: Any, policies: dict[str, Policy], keys: jax.Array, episodes: int,
-                      episode_length: int) -> dict[str, jax.Array]:
+                      episode_length: int, per_episode: bool = False) -> dict[str, jax.Array]:
   """Mean return and cost of `episodes` fresh episodes per seed of deterministic policies.
 
   Every policy meets the same episodes (layouts from the same `keys`), and all of them
@@ -157,7 +157,8 @@ def evaluate_policies(env: Any, policies: dict[str, Policy], keys: jax.Array, ep
     keys: `[S, 2]` eval keys.
   Returns:
     `[S]` each, per prefix: `<prefix>_reward` (mean ER), `<prefix>_cost` (mean ESC),
-    `<prefix>_cost_rate` (cost per step), `<prefix>_length`.
+    `<prefix>_cost_rate` (cost per step), `<prefix>_length`; with `per_episode` also
+    `<prefix>_episode_rewards` and `<prefix>_episode_costs`, `[S, M]` (for box plots).
   """
   s, p = keys.shape[0], len(policies)
   one = reset_flat(env, keys, episodes)  # [S, M, ...]
@@ -181,6 +182,8 @@ def evaluate_policies(env: Any, policies: dict[str, Policy], keys: jax.Array, ep
     res[f"{prefix}_cost"] = out.cost[i].mean(-1)
     res[f"{prefix}_cost_rate"] = out.cost[i].sum(-1) / jnp.maximum(out.length[i].sum(-1), 1.0)
     res[f"{prefix}_length"] = out.length[i].mean(-1)
+    if per_episode:
+      res[f"{prefix}_episode_rewards"], res[f"{prefix}_episode_costs"] = out.ret[i], out.cost[i]
   return res
 
 

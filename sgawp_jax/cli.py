@@ -6,6 +6,10 @@ Commands:
   rollout        vectorised random-policy rollout: env-steps/s, episode reward and cost
   bench env      env throughput: env-steps/s, compile time, cores used
   bench train    end-to-end training throughput (after warm-up training), 1 and 3 seeds
+  sweep          run a grid of envs x algorithms x seeds from a TOML file (experiments/)
+  table          the paper's tables (reward, cost: mean ± std over seeds) of a sweep
+  plot           learning curves (Figs. 5, 6) and box plots (Figs. 7, 8) of a sweep
+  render         video of one episode of a trained run's policy (mp4 or gif)
 """
 
 from __future__ import annotations
@@ -108,7 +112,28 @@ def _bench_train(argv: Sequence[str]) -> None:
   bench_train_main(argv)
 
 
-COMMANDS = {"train": _train, "eval": _eval, "rollout": rollout_main}
+def _sweep(argv: Sequence[str]) -> None:
+  from sgawp_jax.sweep_run import main as sweep_main  # pylint: disable=g-import-not-at-top
+  sweep_main(argv)
+
+
+def _table(argv: Sequence[str]) -> None:
+  from sgawp_jax.tables import main as table_main  # pylint: disable=g-import-not-at-top
+  table_main(argv)
+
+
+def _plot(argv: Sequence[str]) -> None:
+  from sgawp_jax.plots import main as plot_main  # pylint: disable=g-import-not-at-top
+  plot_main(argv)
+
+
+def _render(argv: Sequence[str]) -> None:
+  from sgawp_jax.render import main as render_main  # pylint: disable=g-import-not-at-top
+  render_main(argv)
+
+
+COMMANDS = {"train": _train, "eval": _eval, "rollout": rollout_main, "sweep": _sweep,
+            "table": _table, "plot": _plot, "render": _render}
 BENCH = {"env": bench_env_main, "train": _bench_train}
 
 

@@ -1,0 +1,93 @@
+"""The deterministic policies of a trained algorithm, outside the training loop: reloading a
+run, per-episode final evaluation (box plots, the final-evaluation table) and videos.
+
+    alg, state, meta = load_run("runs/main/PointGoal2/sac")
+    pol = policies(alg, state.alg)          # {"eval": (act, params [S, ...]), ...}
+    ev = final_eval(alg, state.alg, keys)   # per-episode returns and costs, [S, M]
+
+`policies` names the same policies each algorithm's own `evaluate` runs ("eval" is the
+one the paper's tables report: SGAWP's safety policy; "task_eval" SGAWP's task policy), so
+what a video or a box plot shows is what metrics.csv's eval columns measured.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+from typing import Any
+
+import jax
+
+from sgawp_jax import algorithm as alg_mod
+
+
+def policies(alg: Any, carry: Any) -> dict[str, alg_mod.Policy]:
+  """`{prefix: (act, params)}` of `alg`'s deterministic policies; params leaves `[S, ...]`.
+
+  Dispatches on the carry's fields rather than the class so that a new algorithm with
+  one of these layouts works unchanged; anything else is a clear error.
+  """
+  learner_act = lambda mod: (lambda p, o: mod.act(p, o, None, True))
+  if hasattr(alg, "safety_learner"):  # SGAWP: safety (target) policy and task policy
+    return {"eval": (learner_act(alg.safety_learner), carry.agent.safety),
+            "task_eval": (learner_act(alg.task_learner), carry.agent.task)}
+  if hasattr(alg, "learner") and hasattr(carry, "learner"):  # SAC / DDPG (-Lag)
+    return {"eval": (learner_act(alg.learner), carry.learner)}
+  if hasattr(alg, "act_deterministic"):  # PPO / TRPO (-Lag): mean action, normalised obs
+    return {"eval": (alg.act_deterministic, (carry.agent.policy, carry.agent.norm))}
+  raise ValueError(f"no deterministic policy known for {type(alg).__name__}; add its case "
+                   "to sgawp_jax.policies.policies")
+
+
+def episode_length(alg: Any) -> int:
+  return int(getattr(alg, "episode_length", None) or alg.raw_env.episode_length)
+
+
+def final_eval(alg: Any, carry: Any, keys: jax.Array, episodes: int) -> dict[str, Any]:
+  """Deterministic evaluation with per-episode outputs, as host numpy arrays.
+
+  Args:
+    keys: `[S, 2]` eval keys.
+  Returns:
+    `{prefix}_reward [S]` (mean), ..., `{prefix}_episode_rewards [S, M]`,
+    `{prefix}_episode_costs [S, M]` for every prefix of `policies`.
+  """
+  fn = jax.jit(lambda c, k: alg_mod.evaluate_policies(
+      alg.env, policies(alg, c), k, episodes, episode_length(alg), per_episode=True))
+  return jax.device_get(fn(carry, keys))
+
+
+def load_run(run_dir: str, step: int | None = None, *, episode_len: int | None = None,
+             env: Any = None) -> tuple[Any, Any, dict[str, Any]]:
+  """Rebuilds a run directory's algorithm and restores a checkpoint (the last by default).
+
+  Returns `(alg, TrainState, meta)`; `meta` is config.json plus `"step"`. `env` replaces
+  the env the config names (same observation and action sizes), e.g. an MJX env for
+  rendering.
+  """
+  from sgawp_jax import algos  # pylint: disable=g-import-not-at-top
+  from sgawp_jax.checkpoint import Checkpointer  # pylint: disable=g-import-not-at-top
+  from sgawp_jax.config import RunConfig, from_dict  # pylint: disable=g-import-not-at-top
+  from sgawp_jax.loop import Trainer, make_env  # pylint: disable=g-import-not-at-top
+  path = os.path.join(run_dir, "config.json")
+  if not os.path.exists(path):
+    raise ValueError(f"{run_dir} is not a run directory (no config.json)")
+  with open(path) as f:
+    meta = json.load(f)
+  spec = algos.get(meta["algo"])
+  run = from_dict(RunConfig, meta["run"])
+  if episode_len is not None:
+    run = dataclasses.replace(run, episode_length=episode_len)
+  cfg = from_dict(spec.config_type, meta["config"])
+  env = env if env is not None else make_env(run.env, run.episode_length)
+  alg = spec.build(env, cfg, episode_length=run.episode_length, eval_episodes=1)
+  trainer = Trainer(alg, run)
+  ckpt = Checkpointer(os.path.join(run_dir, "checkpoints"), run.max_to_keep, meta)
+  try:
+    state, step = ckpt.restore(trainer.abstract_state(), step)
+  except FileNotFoundError as e:
+    raise ValueError(str(e)) from e
+  finally:
+    ckpt.close()
+  return alg, state, {**meta, "step": step}
