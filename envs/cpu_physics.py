@@ -162,7 +162,8 @@ class CPhysics:
 
   vase_speed_dims = 2  # the planar slot vases' speed: |(vx, vy)|
 
-  def __init__(self, cfg: TaskConfig, cmodel: CModel, nthread: int | None = None):
+  def __init__(self, cfg: TaskConfig, cmodel: CModel, nthread: int | None = None,
+               light_xml: str | None = None):
     self.cfg, self.cm = cfg, cmodel
     self.robot = ROBOTS[cfg.robot]
     m = self.model = cmodel.model
@@ -176,6 +177,17 @@ class CPhysics:
       self._contact_rows.setdefault(g, []).append((cmodel.model.nsensordata
                                                    - len(cmodel.contacts) + i, k))
     self._cdata0 = self._initial()
+    self.light = None
+    if light_xml is not None:
+      lm = self.light = mujoco.MjModel.from_xml_string(light_xml)
+      self.light_pool = _Pool(lm, self.pool.nthread)
+      self._light_off = _state_offsets(lm)
+      if mujoco.mj_stateSize(lm, _FULL) != 1 + lm.nq + lm.nv + lm.na or lm.na != m.na:
+        raise AssertionError("robot-only state must be time, qpos, qvel, act")
+      # columns of the full scene's state that the robot-only state holds, in its order
+      self._light_cols = np.concatenate([
+          [self._off["time"]], self._off["qpos"] + np.arange(lm.nq),
+          self._off["qvel"] + np.arange(lm.nv), self._off["act"] + np.arange(m.na)]).astype(int)
 
   # ---- state --------------------------------------------------------------------------
 
@@ -235,12 +247,23 @@ class CPhysics:
     return self._call(data, gremlin_xy, forward=False)
 
   def batch(self, data: CData, gremlin_xy: jax.Array, info: Any) -> CData:
-    """One env step of `[N]` envs: the same host call as `vmap(full)`."""
+    """One env step of `[N]` envs in one host call.
+
+    With a robot-only model (the MJX scene), envs with no object within reach and every
+    slot object at rest (`envs.physics.near`) are stepped with it, the others with the
+    full scene, as the MJX backend's active-set `step_batch` does; else `vmap(full)`.
+    """
     del info
-    return jax.vmap(self.full)(data, gremlin_xy)
+    if self.light is None:
+      return jax.vmap(self.full)(data, gremlin_xy)
+    from envs import physics as physics_lib  # pylint: disable=g-import-not-at-top
+    need = jax.vmap(lambda d, g: physics_lib.near(self.cfg, self.scene, self.robot, d, g))(
+        data, gremlin_xy)
+    return jax.vmap(lambda d, g, k: self._call(d, g, forward=False, need=k))(
+        data, gremlin_xy, need)
 
   def _call(self, data: CData, gremlin_xy: jax.Array, *, forward: bool,
-            place: jax.Array | None = None) -> CData:
+            place: jax.Array | None = None, need: jax.Array | None = None) -> CData:
     m = self.model
     f32 = jax.ShapeDtypeStruct
     shapes = CData(qpos=f32((m.nq,), jnp.float32), qvel=f32((m.nv,), jnp.float32),
@@ -255,6 +278,8 @@ class CPhysics:
             data.ctrl, data.mocap_pos, data.mocap_quat, jnp.asarray(gremlin_xy, jnp.float32),
             jnp.zeros((0, 3), jnp.float32) if place is None else place)
     fn = self._host_forward if forward else self._host_step
+    if need is not None:
+      args, fn = args + (need,), self._host_step_active
     qpos, qvel, act, time, warm, exact, sens = jax.pure_callback(
         fn, out_shape, *args, vmap_method="broadcast_all")
     return data.replace(qpos=qpos, qvel=qvel, act=act, time=time, qacc_warmstart=warm,
@@ -338,6 +363,44 @@ class CPhysics:
     res = self._host_outputs(batch, n, final, sens[:, self.nsub], ok)
     return res[:4] + (np.asarray(warm, np.float32).reshape(batch + (nv,)),) + res[4:]
 
+  def _host_step_active(self, *args):
+    """`_host_step` with the robot-only model for the envs where `need` is False."""
+    *args, need = args
+    batch, n, state, control, warm = self._host_inputs(*args, forward=False)
+    need = np.asarray(need, bool).reshape(n)
+    m, off, nsub, lm = self.model, self._off, self.nsub, self.light
+    final = state.copy()
+    sens = np.zeros((n, m.nsensordata))
+    new_warm = np.zeros((n, m.nv))
+    ok = np.ones(n, bool)
+    qvel = slice(off["qvel"], off["qvel"] + m.nv)
+    t_end = state[:, off["time"]] + nsub * self.dt
+    full = np.nonzero(need)[0]
+    if full.size:
+      out, s = self.pool.run(m, state[full], control[full], warm[full], nsub + 1)
+      final[full] = out[:, nsub - 1]
+      sens[full] = s[:, nsub]
+      prev = out[:, nsub - 2] if nsub > 1 else state[full]
+      new_warm[full] = (out[:, nsub - 1, qvel] - prev[:, qvel]) / self.dt
+    light = np.nonzero(~need)[0]
+    if light.size:
+      cols = self._light_cols
+      nu = m.nu
+      out, s = self.light_pool.run(lm, state[light][:, cols], control[light, :, :nu],
+                                   warm[light][:, :lm.nv], nsub + 1)
+      lf = out[:, nsub - 1]
+      rows = final[light]
+      rows[:, cols] = lf
+      rows[:, qvel.start + lm.nv:qvel.stop] = 0.0  # slot objects at rest
+      final[light] = rows
+      sens[light, :self.cm.robot_sensors] = s[:, nsub]
+      prev = out[:, nsub - 2] if nsub > 1 else state[light][:, cols]
+      lo = self._light_off["qvel"]
+      new_warm[light, :lm.nv] = (lf[:, lo:lo + lm.nv] - prev[:, lo:lo + lm.nv]) / self.dt
+    ok = np.abs(final[:, off["time"]] - t_end) < 0.5 * self.dt
+    res = self._host_outputs(batch, n, final, sens, ok)
+    return res[:4] + (np.asarray(new_warm, np.float32).reshape(batch + (m.nv,)),) + res[4:]
+
   def _host_forward(self, *args):
     batch, n, state, control, warm = self._host_inputs(*args, forward=True)
     _, sens = self.pool.run(self.model, state, control[:, :1], warm, 1)
@@ -366,7 +429,10 @@ def mjx_scene_model(cfg: TaskConfig, scene) -> CModel:
 def make_physics(cfg: TaskConfig, scene, scene_name: str) -> CPhysics:
   """`CPhysics` of `cfg` on the scene `scene_name` (`"mjx"` or `"original"`)."""
   if scene_name == "mjx":
-    phys = CPhysics(cfg, mjx_scene_model(cfg, scene))
+    from envs import scene as scene_lib  # pylint: disable=g-import-not-at-top
+    light_cfg = dataclasses.replace(cfg, vases=0, gremlins=0, pillars=0, buttons=0, box=False)
+    phys = CPhysics(cfg, mjx_scene_model(cfg, scene),
+                    light_xml=scene_lib.build_xml(light_cfg, sensors=True))
     phys.scene = scene
     return phys
   if scene_name == "original":

@@ -115,28 +115,8 @@ class Physics:
 
   def near(self, data, gremlin_xy: jax.Array, info) -> jax.Array:
     """`[]` bool: could any object touch the robot, or move, during this step?"""
-    cfg, sc = self.cfg, self.scene
-    robot_xy = data.qpos[:2]
-    need = jnp.array(False)
-
-    def close(xy, radius):
-      d = jnp.linalg.norm(xy - robot_xy, axis=-1)
-      return jnp.any(d < self.robot.radius + radius + self.robot.reach_margin)
-
-    if sc.vase_slots:
-      need |= close(data.qpos[sc.vase_qpos[:, :2]], cfg.vase_size * np.sqrt(2))
-      need |= jnp.any(jnp.abs(data.qvel[sc.vase_qvel]) > MOVING)
-    if sc.gremlin_slots:
-      g = objects.gremlin_positions(gremlin_xy, data.time, cfg.gremlin_travel)
-      need |= close(g, cfg.gremlin_size * np.sqrt(2) + cfg.gremlin_travel * 0.05)
-    if sc.pillar_slots:
-      need |= close(data.mocap_pos[sc.pillar_mocap][:, :2], cfg.pillar_size)
-    if sc.button_slots:
-      need |= close(data.mocap_pos[sc.button_mocap][:, :2], cfg.button_size)
-    if cfg.box:
-      need |= close(data.qpos[sc.box_qpos[:2]][None], 1.5 * cfg.box_size * np.sqrt(2))
-      need |= jnp.any(jnp.abs(data.qvel[sc.box_qvel]) > MOVING)
-    return need
+    del info
+    return near(self.cfg, self.scene, self.robot, data, gremlin_xy)
 
   # ---- a batch ----------------------------------------------------------------------
 
@@ -176,3 +156,32 @@ class Physics:
 
     _, out = jax.lax.while_loop(lambda c: c[0] * m < count, body, (jnp.array(0), out))
     return out
+
+
+def near(cfg: TaskConfig, sc: Scene, robot, data, gremlin_xy: jax.Array) -> jax.Array:
+  """`[]` bool: could any slot object touch the robot, or move, during this env step?
+
+  `data` is the state about to be stepped (`mjx.Data` or the C backend's `CData`:
+  only `qpos`, `qvel`, `mocap_pos` and `time` are read).
+  """
+  robot_xy = data.qpos[:2]
+  need = jnp.array(False)
+
+  def close(xy, radius):
+    d = jnp.linalg.norm(xy - robot_xy, axis=-1)
+    return jnp.any(d < robot.radius + radius + robot.reach_margin)
+
+  if sc.vase_slots:
+    need |= close(data.qpos[sc.vase_qpos[:, :2]], cfg.vase_size * np.sqrt(2))
+    need |= jnp.any(jnp.abs(data.qvel[sc.vase_qvel]) > MOVING)
+  if sc.gremlin_slots:
+    g = objects.gremlin_positions(gremlin_xy, data.time, cfg.gremlin_travel)
+    need |= close(g, cfg.gremlin_size * np.sqrt(2) + cfg.gremlin_travel * 0.05)
+  if sc.pillar_slots:
+    need |= close(data.mocap_pos[sc.pillar_mocap][:, :2], cfg.pillar_size)
+  if sc.button_slots:
+    need |= close(data.mocap_pos[sc.button_mocap][:, :2], cfg.button_size)
+  if cfg.box:
+    need |= close(data.qpos[sc.box_qpos[:2]][None], 1.5 * cfg.box_size * np.sqrt(2))
+    need |= jnp.any(jnp.abs(data.qvel[sc.box_qvel]) > MOVING)
+  return need
