@@ -13,6 +13,8 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
+from sgawp_jax.lagrange import LagrangeConfig
+
 LEARNERS = ("sac", "ddpg")
 
 
@@ -76,6 +78,10 @@ class CuriosityConfig:
   forward_weight: float = 0.8
   """beta of ICM: loss = beta * forward + (1 - beta) * inverse. The ICM trains on the
   task learner's sampled batch (no extra sample)."""
+  stop_target_grad: bool = False
+  """Issue 11: no gradient of the forward loss through the target features phi(s'), so the
+  forward loss cannot shrink the features to lower itself (the encoder then learns from
+  the inverse loss and through phi(s) only). False: the paper's ICM as implemented."""
 
 
 @dataclass(frozen=True)
@@ -93,6 +99,9 @@ class ThresholdConfig:
   enabled: bool = True
   k_episodes: int = 8
   """K: the threshold is re-estimated every K finished safety-policy episodes."""
+  all_episodes: bool = False
+  """Issue 11: count every episode that finishes, also beyond the K-th in one step (with
+  16 envs ending together, False ignores half of them). False: the original tracker."""
 
 
 @dataclass(frozen=True)
@@ -112,10 +121,26 @@ class SGAWPConfig:
   """Gradient updates of each learner (and of the ICM) per iteration."""
   learning_starts: int = 5_000
   """Env steps (both policies together) of uniform random actions before learning."""
+  safety_lagrangian: bool = False
+  """Issue 11: the safety learner gets a cost critic Q_c and maximises Q_r - lambda Q_c,
+  lambda learned against `lagrange.cost_limit` from the safety policy's own training
+  episodes, instead of (or besides, if `safety.conservative`) the fixed weight 1 on c."""
+  lagrange: LagrangeConfig = field(
+      default_factory=lambda: LagrangeConfig(cost_limit=20.0, init=0.0, lr=1e-3))
+  """The safety learner's multiplier (with `safety_lagrangian`): one Adam step per
+  learning iteration, ~1,000 per 1000-step episode burst, so lambda moves up to ~1 per
+  episode of constant violation. The limit is 20, not the goal's 25: lambda only pushes
+  the *training* cost (noisy policy, still converging) to the limit, so a margin below 25
+  is left for its oscillation."""
+  cost_window: int = 16
+  """Finished safety-policy episodes whose mean cost is the multiplier's J_c."""
 
   def validate(self) -> None:
     self.task.validate()
     self.safety.validate()
+    self.lagrange.validate()
+    if self.cost_window <= 0:
+      raise ValueError(f"cost_window must be positive, got {self.cost_window}")
     for name in ("num_envs", "updates_per_iter"):
       if getattr(self, name) <= 0:
         raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
@@ -144,13 +169,55 @@ class SGAWPConfig:
     return f"{self.task.algo.upper()}-SP{self.safety.algo.upper()}"
 
 
+def paper_config() -> SGAWPConfig:
+  """The paper's SGAWP (Algorithms 1-3 as written), independent of the field defaults:
+  conservative target `r - c + gamma Q'`, the three-point threshold over K episodes as
+  first implemented, the ICM with gradients through both feature sets, no multiplier."""
+  base = SGAWPConfig()
+  return dataclasses.replace(
+      base, task=LearnerConfig(algo="sac"), safety=LearnerConfig(algo="ddpg", conservative=True),
+      curiosity=dataclasses.replace(base.curiosity, stop_target_grad=False),
+      threshold=dataclasses.replace(base.threshold, all_episodes=False),
+      safety_lagrangian=False)
+
+
+def safe_config() -> SGAWPConfig:
+  """Issue 11's SGAWP: safe *and* doing the task. Against `paper_config()`:
+
+  - `safety_lagrangian=True` with `safety.conservative=False`: the cost's weight is a
+    multiplier learned against a cost limit (Q_r - lambda Q_c) instead of a fixed 1
+    against a dense reward of ~0.03 per step, which made standing still optimal;
+  - `safety.algo="sac"`: SAC-Lag is the off-policy learner with field results (OmniSafe
+    PointGoal1 21.5 / 19.2); the paper's DDPG safety learner is ablated in BENCHMARKS;
+  - `threshold.all_episodes=True`, `curiosity.stop_target_grad=True`: the two defects.
+  """
+  p = paper_config()
+  return dataclasses.replace(
+      p, safety=LearnerConfig(algo="sac", conservative=False),
+      curiosity=dataclasses.replace(p.curiosity, stop_target_grad=True),
+      threshold=dataclasses.replace(p.threshold, all_episodes=True), safety_lagrangian=True)
+
+
+SGAWP_PRESETS = {"paper": paper_config, "safe": safe_config}
+"""Whole SGAWP configs by name (`sgawp train --preset NAME`)."""
+
+
+def sgawp_preset(name: str, **overrides: Any) -> SGAWPConfig:
+  """`sgawp_preset("paper")` / `("safe")` with field overrides; ValueError on a bad name."""
+  if name not in SGAWP_PRESETS:
+    raise ValueError(f"unknown preset {name!r}; choose one of {sorted(SGAWP_PRESETS)}")
+  cfg = dataclasses.replace(SGAWP_PRESETS[name](), **overrides)
+  cfg.validate()
+  return cfg
+
+
 def make_config(task_learner: str = "sac", safety_learner: str = "ddpg",
                 **overrides: Any) -> SGAWPConfig:
-  """The SGAWP config for one combination; the safety learner is always conservative."""
+  """The paper's SGAWP config for one combination; the safety learner is conservative."""
   for name in (task_learner, safety_learner):
     if name not in LEARNERS:
       raise ValueError(f"unknown learner {name!r}; choose one of {LEARNERS}")
-  base = SGAWPConfig()
+  base = paper_config()
   cfg = dataclasses.replace(
       base,
       task=dataclasses.replace(base.task, algo=task_learner, conservative=False),

@@ -10,6 +10,11 @@ reward per step and the reward still ranks transitions by novelty. `normalize=Fa
 gives the raw `scale * e`. The ICM trains on the shared buffer with
 `beta * forward + (1 - beta) * inverse` loss. When disabled, `intrinsic_reward` is 0 and
 `update` does nothing, so the ablation compiles the same carry.
+
+`stop_target_grad` (issue 11): the forward loss sees `stop_gradient(phi(s'))`. Without it
+the forward loss can lower itself by shrinking the encoder's output (the target moves
+with the prediction); with it the encoder learns from the inverse loss and through the
+forward model's input `phi(s)` only. The intrinsic reward is the same function either way.
 """
 
 from __future__ import annotations
@@ -62,6 +67,8 @@ def _errors(params: dict, state: CuriosityState,
   """Per-transition forward error `[B]` and inverse error `[B]`."""
   f_next, pred_next, pred_action = _net(state.config, state.spec).apply(
       params, batch.obs, batch.action, batch.next_obs)
+  if state.config.stop_target_grad:  # the inverse model still gets its own phi(s')
+    f_next = jax.lax.stop_gradient(f_next)
   forward = 0.5 * jnp.sum((pred_next - f_next) ** 2, -1)
   inverse = 0.5 * jnp.sum((pred_action - batch.action) ** 2, -1)
   return forward, inverse

@@ -13,6 +13,14 @@ in *one* call on the flattened `[S * 2N]` batch, outside the seed vmap: the vect
 MJX step at these sizes is latency-bound (one call for 16 or 96 envs costs about the
 same), so one call instead of 2S calls is most of the speed; and under vmap the
 auto-reset `lax.cond` would become a select that pays for a reset on every step.
+
+With `safety_lagrangian` (issue 11) the safety learner carries a cost critic and its
+actor maximises `Q_r - lambda Q_c`; lambda (`sgawp_jax.lagrange`) takes one Adam step per
+learning iteration against the mean cost of the safety policy's last `cost_window`
+finished training episodes (the policy whose cost is constrained; the task policy is the
+explorer and stays unconstrained), as the SAC-Lag baseline does (`agents/offpolicy.py`).
+Without it the `lagrange` / `window` fields are None (no leaves): the paper's program
+and checkpoints are unchanged.
 """
 
 from __future__ import annotations
@@ -26,6 +34,8 @@ from flax import struct
 from envs.types import State
 from envs.wrappers import wrap_for_training
 from sgawp_jax import buffer as buf
+from sgawp_jax import lagrange as lag
+from sgawp_jax.agents.offpolicy import CostWindow
 from sgawp_jax.algorithm import (Episodes, Report, evaluate_policies, reset_flat, seed_keys,
                                  step_flat)
 from sgawp_jax import curiosity as icm
@@ -44,6 +54,9 @@ class AgentState:
   buffer: buf.BufferState
   threshold: thr.ThresholdState
   key: jax.Array  # [2] uint32
+  # safety_lagrangian only (None otherwise): the multiplier and the episode-cost ring.
+  lagrange: lag.LagrangeState | None = None
+  window: CostWindow | None = None
 
 
 @struct.dataclass
@@ -77,13 +90,20 @@ class SGAWP:
   def _init_agent(self, key: jax.Array) -> AgentState:
     cfg = self.config
     kt, ks, kc, key = jax.random.split(key, 4)
+    extra = {}
+    if cfg.safety_lagrangian:
+      extra = dict(lagrange=lag.init(cfg.lagrange),
+                   window=CostWindow(costs=jnp.zeros((cfg.cost_window,), jnp.float32),
+                                     count=jnp.zeros((), jnp.int32)))
     return AgentState(
         task=self.task_learner.init(kt, self.spec, cfg.task),
-        safety=self.safety_learner.init(ks, self.spec, cfg.safety),
+        safety=self.safety_learner.init(ks, self.spec, cfg.safety,
+                                        cost_critic=cfg.safety_lagrangian),
         curiosity=icm.init(kc, self.spec, cfg.curiosity),
         buffer=buf.init(cfg.buffer.capacity, self.spec.obs_size, self.spec.action_size,
                         cfg.buffer.obs_dtype),
-        threshold=thr.init(cfg.num_envs, cfg.threshold.k_episodes), key=key)
+        threshold=thr.init(cfg.num_envs, cfg.threshold.k_episodes,
+                           cfg.threshold.all_episodes), key=key, **extra)
 
   def init(self, seeds: Sequence[int]) -> Carry:
     """Carry for runs with the given integer seeds (run i depends only on `seeds[i]`)."""
@@ -112,6 +132,9 @@ class SGAWP:
   def _learn(self, agent: AgentState, key: jax.Array) -> tuple[AgentState, dict[str, jax.Array]]:
     """`updates_per_iter` updates of the ICM and both learners from the shared buffer."""
     cfg = self.config
+    if agent.lagrange is not None:  # lambda first: this iteration's actor steps use it
+      agent = agent.replace(lagrange=lag.update(agent.lagrange, agent.window.mean(),
+                                                cfg.lagrange))
 
     def one(a: AgentState, k: jax.Array) -> tuple[AgentState, dict[str, jax.Array]]:
       k_bt, k_bs, k_ut, k_us = jax.random.split(k, 4)
@@ -122,8 +145,9 @@ class SGAWP:
       r_int_s = icm.intrinsic_reward(a.curiosity, bs)
       cur, m_icm = icm.update(a.curiosity, bt)
       task, m_t = self.task_learner.update(a.task, bt.replace(reward=bt.reward + r_int_t), k_ut)
+      lam = () if a.lagrange is None else (a.lagrange.value,)
       safety, m_s = self.safety_learner.update(a.safety, bs.replace(reward=bs.reward + r_int_s),
-                                               k_us)
+                                               k_us, *lam)
       m = {**{f"task/{k}": v for k, v in m_t.items()},
            **{f"safety/{k}": v for k, v in m_s.items()}, **m_icm,
            "intrinsic_reward": r_int_t.mean()}
@@ -133,11 +157,14 @@ class SGAWP:
     return agent, jax.tree.map(jnp.mean, ms)
 
   def _store(self, agent: AgentState, task_tr: buf.Transition, safe_tr: buf.Transition,
-             safe_done: jax.Array) -> tuple[AgentState, jax.Array]:
+             safe_done: jax.Array, safe_ep_cost: jax.Array) -> tuple[AgentState, jax.Array]:
     """Filters the safety transitions, stores both sets, advances the threshold (one seed).
 
+    `safe_ep_cost [N]`: the safety envs' episode cost where `safe_done` (for lambda).
     Returns the new state and how many safety transitions passed the filter.
     """
+    if agent.window is not None:
+      agent = agent.replace(window=agent.window.add(safe_ep_cost, safe_done))
     keep_safe = (thr.keep_mask(agent.threshold, safe_tr.reward) if self.config.threshold.enabled
                  else jnp.ones_like(safe_done))
     both = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), task_tr, safe_tr)
@@ -168,7 +195,8 @@ class SGAWP:
     n_task, n_safe = part(nstate, slice(0, n)), part(nstate, slice(n, 2 * n))
     task_tr = self._transition(task_env, n_task, a_task, buf.TASK_POLICY)
     safe_tr = self._transition(safety_env, n_safe, a_safe, buf.SAFETY_POLICY)
-    agent, kept = jax.vmap(self._store)(agent, task_tr, safe_tr, n_safe.done)
+    agent, kept = jax.vmap(self._store)(agent, task_tr, safe_tr, n_safe.done,
+                                        n_safe.info["final_cost"])
     agent = agent.replace(key=keys[:, 0])
     metrics: dict[str, jax.Array] = {"safety_kept_frac": kept / n}
     if not warmup:
@@ -196,6 +224,9 @@ class SGAWP:
         keys, self.eval_episodes, self.episode_length)
 
   def scalars(self, carry: Carry) -> dict[str, jax.Array]:
-    """End-of-chunk state: `threshold` and `buffer_size`, `[S]` each."""
-    return {"threshold": carry.agent.threshold.value,
-            "buffer_size": carry.agent.buffer.size.astype(jnp.float32)}
+    """End-of-chunk state: `threshold`, `buffer_size` (and `lagrange_multiplier`), `[S]`."""
+    out = {"threshold": carry.agent.threshold.value,
+           "buffer_size": carry.agent.buffer.size.astype(jnp.float32)}
+    if carry.agent.lagrange is not None:
+      out["lagrange_multiplier"] = carry.agent.lagrange.value
+    return out
