@@ -126,12 +126,13 @@ class SGAWPConfig:
   lambda learned against `lagrange.cost_limit` from the safety policy's own training
   episodes, instead of (or besides, if `safety.conservative`) the fixed weight 1 on c."""
   lagrange: LagrangeConfig = field(
-      default_factory=lambda: LagrangeConfig(cost_limit=20.0, init=0.0, lr=1e-3))
+      default_factory=lambda: LagrangeConfig(cost_limit=20.0, init=0.0, lr=2e-4))
   """The safety learner's multiplier (with `safety_lagrangian`): one Adam step per
-  learning iteration, ~1,000 per 1000-step episode burst, so lambda moves up to ~1 per
-  episode of constant violation. The limit is 20, not the goal's 25: lambda only pushes
-  the *training* cost (noisy policy, still converging) to the limit, so a margin below 25
-  is left for its oscillation."""
+  learning iteration, ~1,000 per 1000-step episode burst, so lambda moves up to ~0.2 per
+  episode of constant violation. Single-seed PointGoal1 screens (BENCHMARKS, issue 11):
+  lr 1e-3 drove lambda to ~5 by 100k steps and the safety policy's reward below 0; 2e-4
+  keeps lambda below ~1.2 over 320k steps. The limit is 20, not the goal's 25: lambda only
+  pushes the *training* cost to the limit, so a margin is left for its oscillation."""
   cost_window: int = 16
   """Finished safety-policy episodes whose mean cost is the multiplier's J_c."""
 

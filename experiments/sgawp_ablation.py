@@ -1,0 +1,63 @@
+"""Issue 11's ablation: `paper`, `safe`, and `safe` with each change switched off, on one env.
+
+    python experiments/sgawp_ablation.py --env PointGoal1 --seeds 3 --total-steps 160000 \
+        --out runs/i11 [--only safe paper]
+
+Each config trains through the generic loop (`loop.train`, seeds vmapped, 20 deterministic
+eval episodes of both policies per evaluation) into `<out>/<name>/`; the summary table is
+written by `experiments/sgawp_summary.py` from those run directories.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import time
+
+from sgawp_jax import loop
+from sgawp_jax.config import RunConfig, SGAWPConfig, sgawp_preset
+
+
+def variants() -> dict[str, SGAWPConfig]:
+  """name -> config: the two presets and `safe` minus one change each."""
+  safe = sgawp_preset("safe")
+  return {
+      "safe": safe,  # run it longest: its first rows are the shorter run (same grid)
+      "paper": sgawp_preset("paper"),
+      # The paper's fixed-weight target r - c instead of the multiplier (SAC safety learner).
+      "safe-no-lagrangian": dataclasses.replace(
+          safe, safety_lagrangian=False,
+          safety=dataclasses.replace(safe.safety, conservative=True)),
+      "safe-no-all-episodes": dataclasses.replace(
+          safe, threshold=dataclasses.replace(safe.threshold, all_episodes=False)),
+      "safe-no-stop-grad": dataclasses.replace(
+          safe, curiosity=dataclasses.replace(safe.curiosity, stop_target_grad=False)),
+      "safe-ddpg": dataclasses.replace(
+          safe, safety=dataclasses.replace(safe.safety, algo="ddpg")),
+  }
+
+
+def main() -> None:
+  p = argparse.ArgumentParser()
+  p.add_argument("--env", default="PointGoal1")
+  p.add_argument("--seeds", type=int, default=3)
+  p.add_argument("--total-steps", type=int, default=160_000)
+  p.add_argument("--eval-every", type=int, default=32_000)
+  p.add_argument("--out", default="runs/i11")
+  p.add_argument("--only", nargs="*", default=None)
+  a = p.parse_args()
+  cfgs = variants()
+  for name in a.only or list(cfgs):
+    run = RunConfig(env=a.env, seeds=a.seeds, total_steps=a.total_steps, log_every=16_000,
+                    eval_every=a.eval_every, checkpoint_every=a.total_steps - a.total_steps % 16_000,
+                    eval_episodes=20)
+    t = time.time()
+    loop.train(run, "sgawp", cfgs[name], out=f"{a.out}/{a.env}_{name}", overwrite=True,
+               tensorboard=False, progress=False)
+    print(json.dumps({"name": name, "env": a.env, "wall_s": round(time.time() - t, 1)}),
+          flush=True)
+
+
+if __name__ == "__main__":
+  main()
