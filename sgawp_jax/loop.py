@@ -63,11 +63,19 @@ def _zeros_like(tree: Any) -> Any:
 class Trainer:
   """The compiled programs of one (algorithm, run) pair; `total_steps` may vary."""
 
-  def __init__(self, alg: Any, run: RunConfig):
+  def __init__(self, alg: Any, run: RunConfig, devices: int | None = None):
     run.validate(alg.steps_per_iter)
     self.alg, self.run = alg, run
     self.seeds = run.seed_list
     self.spi = alg.steps_per_iter
+    # `devices`: shard the state over that many devices (`sgawp_jax.devices`); None runs
+    # on the default device as before. The env step of `alg` then runs under shard_map.
+    self.placement = None
+    if devices is not None:
+      from sgawp_jax import devices as devmod  # pylint: disable=g-import-not-at-top
+      self.placement = devmod.Placement.build(jax.eval_shape(lambda: alg.init(self.seeds)),
+                                              len(self.seeds), devices)
+      alg.env = self.placement.wrap_env(alg.env)
     # The state is donated: XLA reuses the buffers (the replay ring) in place.
     self.init = jax.jit(self._init)
     self.warmup = jax.jit(self._warmup, donate_argnums=0)
@@ -85,9 +93,16 @@ class Trainer:
     self._compiled[name] = (exe, time.time() - t)
     return self._compiled[name]
 
+  def _place(self, state: TrainState) -> TrainState:
+    return self.placement.constrain(state) if self.placement else state
+
+  def _gather(self, tree: Any) -> Any:
+    return self.placement.gather(tree) if self.placement else tree
+
   def _init(self) -> TrainState:
-    return TrainState(alg=self.alg.init(self.seeds), iteration=jnp.zeros((), jnp.int32),
-                      train_cost=jnp.zeros((len(self.seeds),), jnp.float32))
+    return self._place(TrainState(alg=self.alg.init(self.seeds),
+                                  iteration=jnp.zeros((), jnp.int32),
+                                  train_cost=jnp.zeros((len(self.seeds),), jnp.float32)))
 
   def _warmup(self, state: TrainState) -> TrainState:
     def body(c, _):
@@ -95,8 +110,8 @@ class Trainer:
       return (alg, c[1] + rep.cost), None
     (alg, cost), _ = jax.lax.scan(body, (state.alg, state.train_cost), None,
                                   length=self.alg.warmup_iters)
-    return TrainState(alg=alg, iteration=state.iteration + self.alg.warmup_iters,
-                      train_cost=cost)
+    return self._place(TrainState(alg=alg, iteration=state.iteration + self.alg.warmup_iters,
+                                  train_cost=cost))
 
   def _chunk(self, state: TrainState, n: jax.Array) -> tuple[TrainState, dict[str, jax.Array]]:
     """`n` iterations; returns the new state and the row's scalars, `[S]` each."""
@@ -118,10 +133,10 @@ class Trainer:
       row[f"{name}_episode_reward"], row[f"{name}_episode_cost"] = ep.means()
     row.update(self.alg.scalars(alg))
     row.update({k.replace("/", "_"): v / n for k, v in sums.metrics.items()})
-    return state, row
+    return self._place(state), self._gather(row)
 
   def _evaluate(self, state: TrainState, keys: jax.Array) -> dict[str, jax.Array]:
-    return self.alg.evaluate(state.alg, keys)
+    return self._gather(self.alg.evaluate(state.alg, keys))
 
   @property
   def eval_names(self) -> list[str]:
@@ -183,7 +198,8 @@ def _host_rows(trainer: Trainer, step: int, row: dict[str, Any], ev: dict[str, A
 def train(run: RunConfig, algo: str = "sgawp", config: Any = None, *, env: Any = None,
           trainer: Trainer | None = None, out: str | None = None, resume: bool = False,
           overwrite: bool = False, tensorboard: bool = True, progress: bool = True,
-          on_log: Callable[[list[dict[str, Any]]], None] | None = None) -> list[dict[str, Any]]:
+          on_log: Callable[[list[dict[str, Any]]], None] | None = None,
+          devices: int | None = None) -> list[dict[str, Any]]:
   """Runs (or resumes) one training run; returns every metrics row (also written to `out`).
 
   Args:
@@ -193,6 +209,8 @@ def train(run: RunConfig, algo: str = "sgawp", config: Any = None, *, env: Any =
     env: an env object with the `envs` interface; default `make_env(run.env)`.
     trainer: reuse the compiled programs of an earlier `Trainer` built for the same
       algorithm config and a run config that differs at most in `total_steps`.
+    devices: shard over that many devices (`sgawp_jax.devices`; ignored with `trainer`);
+      None: the default device, as before. Results do not depend on it beyond float noise.
     out: run directory (config.json, metrics.csv, tb/, checkpoints/; see `rundir`); None
       writes nothing and allows no `resume`.
   """
@@ -202,7 +220,7 @@ def train(run: RunConfig, algo: str = "sgawp", config: Any = None, *, env: Any =
     env = env if env is not None else make_env(run.env, run.episode_length)
     alg = spec.build(env, config, episode_length=run.episode_length,
                      eval_episodes=run.eval_episodes)
-    trainer = Trainer(alg, run)
+    trainer = Trainer(alg, run, devices)
   elif (dataclasses.replace(trainer.run, total_steps=run.total_steps) != run
         or trainer.alg.config != config):
     raise ValueError("trainer was built for configs that differ in more than total_steps")
@@ -219,6 +237,8 @@ def train(run: RunConfig, algo: str = "sgawp", config: Any = None, *, env: Any =
     ckpt = Checkpointer(os.path.join(out, "checkpoints"), run.max_to_keep, meta)
     if resume:
       state, resume_step = ckpt.restore(trainer.abstract_state())
+      if trainer.placement:  # restored on one device; the programs expect the mesh
+        state = trainer.placement.put(state)
     log = rundir.MetricsLog(out, trainer.seeds, resume_step, tensorboard)
   elif resume:
     raise ValueError("resume needs an output directory")
