@@ -24,7 +24,9 @@ at the new state. Its integration is thrown away.
 
 `rollout` gives no warm start back, so the next step's warm start is the last
 substep's velocity change over `dt` (its `qacc` up to the Euler integrator's implicit
-damping). A MuJoCo warning (instability, NaN) stops that env's rollout (MuJoCo resets
+damping). The solver runs to convergence (MuJoCo's default caps, also on the MJX
+scene), so that start changes the state by ~1e-12 (with the MJX scene's 4-iteration
+cap it would move the Car by 0.1 m in 50 steps; docs/deviations.md). A MuJoCo warning (instability, NaN) stops that env's rollout (MuJoCo resets
 its data); the env gets NaN in `qpos`, which `SafetyEnv` turns into a physics error
 that ends only that env's episode, as on the MJX backend.
 """
@@ -47,6 +49,7 @@ from envs.registry import TaskConfig
 from envs.robots import ROBOTS
 
 BACKENDS = ("mjx", "mujoco")
+C_SOLVER_ITERATIONS = (100, 50)  # MuJoCo's default Newton iterations, line-search steps
 SCENES = ("mjx", "original")
 _FULL = mujoco.mjtState.mjSTATE_FULLPHYSICS.value
 _CONTROL = int(mujoco.mjtState.mjSTATE_CTRL) | int(mujoco.mjtState.mjSTATE_MOCAP_POS) | int(
@@ -433,6 +436,12 @@ def make_physics(cfg: TaskConfig, scene, scene_name: str) -> CPhysics:
     light_cfg = dataclasses.replace(cfg, vases=0, gremlins=0, pillars=0, buttons=0, box=False)
     phys = CPhysics(cfg, mjx_scene_model(cfg, scene),
                     light_xml=scene_lib.build_xml(light_cfg, sensors=True))
+    # The scene caps Newton at `solver_iterations` for MJX (under vmap the slowest env
+    # sets the cost). C MuJoCo converges in a few iterations at about the same cost
+    # (BENCHMARKS.md), and only a converged solve makes the approximate warm start
+    # (module docstring) irrelevant, so C runs MuJoCo's defaults (100 / 50).
+    for m in (phys.model, phys.light):
+      m.opt.iterations, m.opt.ls_iterations = C_SOLVER_ITERATIONS
     phys.scene = scene
     return phys
   if scene_name == "original":

@@ -232,6 +232,26 @@ def test_one_host_call_per_batched_step():
                                 np.asarray(flat.data.exact))
 
 
+def test_active_set_equals_full_scene():
+  """`step_batch` (robot-only model where nothing is in reach) vs `vmap(step_single)`
+  (the full scene for every env): bitwise equal, some envs near a vase."""
+  env = make("PointGoal2", backend="mujoco")
+  state = _batch(env, 16, seed=3)
+  # a vase 0.3 m in front of the robot in half of the envs
+  vq = state.info["vase_qpos"]
+  vq = vq.at[:8, 0, :2].set(state.data.qpos[:8, :2] + jnp.array([0.3, 0.0]))
+  state = state.replace(info=dict(state.info, vase_qpos=vq))
+  a = jax.random.uniform(jax.random.PRNGKey(4), (16, env.action_size), minval=-1, maxval=1)
+  batched = jax.jit(env.step_batch)(state, a)
+  full = jax.jit(jax.vmap(env.step_single))(state, a)
+  for x, y in zip(jax.tree.leaves(batched), jax.tree.leaves(full)):
+    np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+  from envs import physics  # pylint: disable=g-import-not-at-top
+  need = jax.vmap(lambda d: physics.near(env.cfg, env.scene, env.robot, d, jnp.zeros((2, 2))))(
+      jax.vmap(env._pre_physics)(state, a)[0])  # pylint: disable=protected-access
+  assert 8 <= int(need.sum()) < 16, int(need.sum())
+
+
 def test_deterministic_whatever_the_thread_count():
   env = make("CarGoal1", backend="mujoco")
   state = _batch(env, 6)
