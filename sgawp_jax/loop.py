@@ -65,6 +65,7 @@ class Trainer:
 
   def __init__(self, alg: Any, run: RunConfig, devices: int | None = None):
     run.validate(alg.steps_per_iter)
+    _check_budget(run.total_steps, alg)
     self.alg, self.run = alg, run
     self.seeds = run.seed_list
     self.spi = alg.steps_per_iter
@@ -165,6 +166,13 @@ class Trainer:
     return [b for b in out if b > self.alg.warmup_iters] or [max(last, self.alg.warmup_iters)]
 
 
+def _check_budget(total_steps: int, alg: Any) -> None:
+  warm = alg.warmup_iters * alg.steps_per_iter
+  if total_steps <= warm:
+    raise ValueError(f"total_steps ({total_steps}) must exceed the algorithm's warm-up of "
+                     f"{warm} env steps of random actions (learning_starts)")
+
+
 @dataclasses.dataclass
 class Timing:
   """Wall seconds by phase (written to timing.json, printed at the end)."""
@@ -226,6 +234,7 @@ def train(run: RunConfig, algo: str = "sgawp", config: Any = None, *, env: Any =
     raise ValueError("trainer was built for configs that differ in more than total_steps")
   run.validate(trainer.spi)
   alg = trainer.alg
+  _check_budget(run.total_steps, alg)
   raw = getattr(alg, "raw_env", env)
   meta = {"algo": algo, "name": alg.name, "config": to_dict(config), "run": to_dict(run),
           "obs_size": raw.observation_size if raw is not None else None,

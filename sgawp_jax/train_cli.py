@@ -25,7 +25,7 @@ from typing import Annotated, Any, Literal, Sequence
 import tyro
 
 from sgawp_jax import algos
-from sgawp_jax.config import PRESETS, RunConfig, make_config
+from sgawp_jax.config import PRESETS, SGAWP_PRESETS, RunConfig, make_config, sgawp_preset
 
 AlgoName = Literal[tuple(algos.names())]  # type: ignore[valid-type]
 
@@ -39,17 +39,35 @@ def _pre(argv: Sequence[str], *flags: str) -> dict[str, str | None]:
   return vars(known)
 
 
+@dataclass(frozen=True)
+class Output:
+  """Where the run goes and how it starts (none of it changes the results)."""
+
+  out: str | None = None
+  """Run directory (default runs/<algo>): config.json, metrics.csv, tb/, checkpoints/."""
+  resume: bool = False
+  """Continue from the last checkpoint in --out (the config must match but for
+  --total-steps)."""
+  overwrite: bool = False
+  """Clear a non-empty --out first (without it, a non-empty --out is refused)."""
+  tensorboard: bool = True
+  """TensorBoard event files in <out>/tb/seed_<k>/."""
+  progress: bool = True
+  """Progress bar: env-steps/s, the last evaluation's ER/ESC, the last training episodes."""
+  combo: str | None = None
+  """sgawp: the paper's pair of learners, e.g. DDPG-SPDDPG (task-SP safety)."""
+  preset: str | None = None
+  """sgawp: a whole named config (see the description above)."""
+  cost_limit: float | None = None
+  """The -lag algorithms: episode-cost limit of the Lagrange multiplier (default 25)."""
+
+
 def _command_type(spec: algos.AlgoSpec) -> type:
   """`TrainCommand` for one algorithm: output options, the run config and its config."""
   return dataclasses.make_dataclass("TrainCommand", [
-      ("algo", AlgoName, dataclasses.field(default="sgawp", metadata={})),
-      ("out", str | None, dataclasses.field(default=None)),
-      ("resume", bool, dataclasses.field(default=False)),
-      ("overwrite", bool, dataclasses.field(default=False)),
-      ("tensorboard", bool, dataclasses.field(default=True)),
-      ("progress", bool, dataclasses.field(default=True)),
-      ("combo", str | None, dataclasses.field(default=None)),
-      ("cost_limit", float | None, dataclasses.field(default=None)),
+      ("algo", AlgoName, dataclasses.field(default="sgawp")),
+      ("output", Annotated[Output, tyro.conf.arg(name="")],
+       dataclasses.field(default_factory=Output)),
       ("run", Annotated[RunConfig, tyro.conf.arg(name="")],
        dataclasses.field(default_factory=RunConfig)),
       ("config", Annotated[spec.config_type, tyro.conf.arg(name="")],
@@ -62,14 +80,15 @@ _DOC = """Train one algorithm on one env, S seeds vmapped in one program.
 --algo: {algos}. --out: run directory (default runs/<algo>); a non-empty one needs
 --resume (continue from its last checkpoint; the config must match but for
 --total-steps) or --overwrite (clear it). --combo (sgawp): the paper's pair name, one of
-{combos}. --cost-limit (the -lag algorithms): the episode-cost limit of the multiplier.
+{combos}. --preset (sgawp): a whole config, one of {presets}. --cost-limit (the -lag
+algorithms): the episode-cost limit of the multiplier.
 --no-tensorboard: no event files; --no-progress: no progress bar."""
 
 
 def parse_train(argv: Sequence[str]) -> Any:
   """The parsed `TrainCommand` with `--combo` / `--cost-limit` applied; ValueError on a
   bad name or value."""
-  pre = _pre(argv, "--algo", "--combo")
+  pre = _pre(argv, "--algo", "--combo", "--preset")
   name = pre["algo"] or "sgawp"
   spec = algos.get(name)  # ValueError naming the choices
   cmd_t = _command_type(spec)
@@ -80,31 +99,39 @@ def parse_train(argv: Sequence[str]) -> Any:
     if pre["combo"] not in PRESETS:
       raise ValueError(f"unknown combination {pre['combo']!r}; choose one of {sorted(PRESETS)}")
     default = make_config(*PRESETS[pre["combo"]])
+  if pre["preset"] is not None:
+    if name != "sgawp" or pre["combo"] is not None:
+      raise ValueError("--preset applies to --algo sgawp only, without --combo")
+    default = sgawp_preset(pre["preset"])  # ValueError naming the choices
   cmd = tyro.cli(cmd_t, args=list(argv), prog="sgawp train",
                  description=_DOC.format(algos=", ".join(algos.names()),
-                                         combos=", ".join(PRESETS)),
+                                         combos=", ".join(PRESETS),
+                                         presets=", ".join(SGAWP_PRESETS)),
                  default=cmd_t(algo=name, config=default))
-  cfg = cmd.config
-  if cmd.cost_limit is not None:
-    if not hasattr(cfg, "lagrange"):
-      raise ValueError(f"--cost-limit applies to the -lag algorithms, not {name!r}")
+  cfg, o = cmd.config, cmd.output
+  if o.cost_limit is not None:
+    if not (getattr(cfg, "lagrangian", False) or getattr(cfg, "safety_lagrangian", False)):
+      raise ValueError(f"--cost-limit needs a Lagrangian algorithm (ppo-lag, trpo-lag, "
+                       f"sac-lag, ddpg-lag, or sgawp with --safety-lagrangian), not {name!r}")
     cfg = dataclasses.replace(cfg, lagrange=dataclasses.replace(cfg.lagrange,
-                                                                cost_limit=cmd.cost_limit))
+                                                                cost_limit=o.cost_limit))
   cfg.validate()
-  return dataclasses.replace(cmd, config=cfg, out=cmd.out or f"runs/{name}")
+  return dataclasses.replace(cmd, config=cfg,
+                             output=dataclasses.replace(o, out=o.out or f"runs/{name}"))
 
 
 def train_main(argv: Sequence[str]) -> None:
   """`sgawp train ...`: trains, then prints the final evaluation."""
   from sgawp_jax.loop import train  # pylint: disable=g-import-not-at-top
   cmd = parse_train(argv)
-  rows = train(cmd.run, cmd.algo, cmd.config, out=cmd.out, resume=cmd.resume,
-               overwrite=cmd.overwrite, tensorboard=cmd.tensorboard, progress=cmd.progress)
+  o = cmd.output
+  rows = train(cmd.run, cmd.algo, cmd.config, out=o.out, resume=o.resume, overwrite=o.overwrite,
+               tensorboard=o.tensorboard, progress=o.progress)
   last = [r for r in rows if r["step"] == rows[-1]["step"]] if rows else []
   if last:
     print(final_line(last, cmd.run.eval_episodes, name=json.load(
-        open(os.path.join(cmd.out, "config.json")))["name"], env=cmd.run.env) +
-        f"; wrote {cmd.out}")
+        open(os.path.join(o.out, "config.json")))["name"], env=cmd.run.env) +
+        f"; wrote {o.out}")
 
 
 def final_line(rows: list[dict[str, Any]], episodes: int, *, name: str, env: str) -> str:

@@ -150,26 +150,24 @@ def _cli(out, steps, *extra):
 
 
 def test_kill_9_then_resume_gives_the_uninterrupted_metrics(tmp_path):
-  env = dict(os.environ, SGAWP_COMPILE_CACHE=str(tmp_path / "xla"))
-  os.environ.update(SGAWP_COMPILE_CACHE=env["SGAWP_COMPILE_CACHE"])
-  try:
-    steps = 8000
-    full = _cli(str(tmp_path / "full"), steps)
-    assert full.wait(timeout=600) == 0, full.stderr.read().decode()[-2000:]
-    victim = _cli(str(tmp_path / "k"), steps)
-    ckpts = tmp_path / "k" / "checkpoints"
-    deadline = time.time() + 300
-    while time.time() < deadline and not (ckpts.exists() and
-                                          any(n.isdigit() for n in os.listdir(ckpts))):
-      time.sleep(0.05)
-    victim.send_signal(signal.SIGKILL)
-    victim.wait()
-    done = read(tmp_path / "k" / "metrics.csv") if (tmp_path / "k" / "metrics.csv").exists() else []
-    assert not done or int(done[-1]["step"]) < steps  # it really died mid-run
-    rest = _cli(str(tmp_path / "k"), steps, "--resume")
-    assert rest.wait(timeout=600) == 0, rest.stderr.read().decode()[-2000:]
-  finally:
-    os.environ.pop("SGAWP_COMPILE_CACHE", None)
+  """Subprocesses share the suite's persistent XLA cache (conftest), so only the first
+  of the three compiles."""
+  steps = 8000
+  full = _cli(str(tmp_path / "full"), steps)
+  assert full.wait(timeout=600) == 0, full.stderr.read().decode()[-2000:]
+  victim = _cli(str(tmp_path / "k"), steps)
+  ckpts = tmp_path / "k" / "checkpoints"
+  deadline = time.time() + 300
+  while time.time() < deadline and not (ckpts.exists() and
+                                        any(n.isdigit() for n in os.listdir(ckpts))):
+    time.sleep(0.05)
+  victim.send_signal(signal.SIGKILL)
+  victim.wait()
+  metrics = tmp_path / "k" / "metrics.csv"
+  done = read(metrics) if metrics.exists() else []
+  assert not done or int(done[-1]["step"]) < steps  # it really died mid-run
+  rest = _cli(str(tmp_path / "k"), steps, "--resume")
+  assert rest.wait(timeout=600) == 0, rest.stderr.read().decode()[-2000:]
   a = strip(read(tmp_path / "full" / "metrics.csv"))
   b = strip(read(tmp_path / "k" / "metrics.csv"))
   assert len(a) == 2 * (steps // 160) and a == b
@@ -180,8 +178,10 @@ def test_bad_input_gives_clear_errors(trainer):
     train_cli.parse_train(["--algo", "cpo"])
   with pytest.raises(ValueError, match="unknown combination"):
     train_cli.parse_train(["--combo", "PPO-SPSAC"])
-  with pytest.raises(ValueError, match="--cost-limit applies to the -lag"):
-    train_cli.parse_train(["--cost-limit", "10"])
+  with pytest.raises(ValueError, match="--cost-limit needs a Lagrangian algorithm"):
+    train_cli.parse_train(["--algo", "ppo", "--cost-limit", "10"])
+  cmd = train_cli.parse_train(["--algo", "sac-lag", "--cost-limit", "10"])
+  assert cmd.config.lagrange.cost_limit == 10.0 and cmd.output.out == "runs/sac-lag"
   with pytest.raises(ValueError, match="num_envs must be positive"):
     train_cli.parse_train(["--num-envs", "0"])
   run, cfg = tiny(log_every=100, eval_every=200, checkpoint_every=200)
