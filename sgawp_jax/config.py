@@ -293,10 +293,10 @@ class RunConfig:
         v = getattr(self, name)
         if v % steps_per_iter:
           lo = v - v % steps_per_iter
+          near = f"{lo} or {lo + steps_per_iter}" if lo else f"{steps_per_iter}"
           raise ValueError(
               f"{name} ({v}) must be a multiple of the algorithm's iteration of "
-              f"{steps_per_iter} env steps; e.g. {lo or steps_per_iter} or "
-              f"{lo + steps_per_iter}")
+              f"{steps_per_iter} env steps, e.g. {near}")
 
   @property
   def seed_list(self) -> list[int]:
