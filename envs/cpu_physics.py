@@ -479,7 +479,6 @@ def original_scene(cfg: TaskConfig):
   not bodies. Returns `(Scene, CModel, object addresses)`.
   """
   from envs import scene as scene_lib  # pylint: disable=g-import-not-at-top
-  robot = ROBOTS[cfg.robot]
   bodies, welds, touch = [], [], []
   s, park = cfg.vase_size, scene_lib.PARK
   for i in range(cfg.vases):
@@ -514,23 +513,9 @@ def original_scene(cfg: TaskConfig):
     welds.append(f'<weld name="gremlin{i}mocap" body1="gremlin{i}mocap" '
                  f'body2="gremlin{i}obj" solref=".02 1.5" relpose="0 0 {g} 1 0 0 0"/>')
     touch.append(("gremlins", i, f"gremlin{i}obj"))
-  xml = f"""<mujoco model="original_{cfg.name}">
-  <size njmax="3000" nconmax="1000"/>
-  <option timestep="{robot.timestep}"/>
-  <default>
-    <geom condim="6" density="1"/>
-    <joint damping=".001"/>
-    {robot.reference_defaults}
-  </default>
-  <worldbody>
-    <geom name="floor" size="3.5 3.5 0.1" type="plane" condim="6"/>
-    {robot.reference_body}
-    {''.join(bodies)}
-  </worldbody>
-  <equality>{''.join(welds)}</equality>
-  <sensor>{robot.reference_sensors}{contact_sensors_xml(touch)}</sensor>
-  <actuator>{robot.reference_actuators}</actuator>
-</mujoco>"""
+  from envs import reference  # pylint: disable=g-import-not-at-top
+  xml = reference.original_mjcf(cfg, f"original_{cfg.name}", bodies, welds,
+                                extra_sensors=contact_sensors_xml(touch))
   m = mujoco.MjModel.from_xml_string(xml)
   jid = lambda name: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, name)
   mocap = lambda name: int(m.body_mocapid[m.body(name).id])

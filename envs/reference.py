@@ -122,10 +122,18 @@ def build_reference_xml(cfg: TaskConfig, layout: Layout, *, floor_contact: bool 
                   f'contype="0" conaffinity="0"/></body>')
     welds.append(f'<weld name="gremlin{i}mocap" body1="gremlin{i}mocap" '
                  f'body2="gremlin{i}obj" solref=".02 1.5"/>')
-  robot = ROBOTS[cfg.robot]
   # The robot sits at the origin; `ReferenceSim` puts it at the layout pose through its
   # joints (same physics on the isotropic floor; Safety-Gym moves the body instead).
-  return f"""<mujoco model="reference_{cfg.name}">
+  return original_mjcf(cfg, f"reference_{cfg.name}", bodies, welds, floor_attrs=floor)
+
+
+def original_mjcf(cfg: TaskConfig, model: str, bodies: list[str], welds: list[str], *,
+                  floor_attrs: str = "", extra_sensors: str = "") -> str:
+  """Safety-Gym's scene around `bodies` and `welds`: the original robot, the condim-6
+  floor, Safety-Gym's defaults and MuJoCo's default solver (also the C backend's
+  `scene="original"`, envs/cpu_physics.py)."""
+  robot = ROBOTS[cfg.robot]
+  return f"""<mujoco model="{model}">
   <size njmax="3000" nconmax="1000"/>
   <option timestep="{robot.timestep}"/>
   <default>
@@ -134,12 +142,12 @@ def build_reference_xml(cfg: TaskConfig, layout: Layout, *, floor_contact: bool 
     {robot.reference_defaults}
   </default>
   <worldbody>
-    <geom name="floor" size="3.5 3.5 0.1" type="plane" condim="6"{floor}/>
+    <geom name="floor" size="3.5 3.5 0.1" type="plane" condim="6"{floor_attrs}/>
     {robot.reference_body}
     {''.join(bodies)}
   </worldbody>
   <equality>{''.join(welds)}</equality>
-  <sensor>{robot.reference_sensors}</sensor>
+  <sensor>{robot.reference_sensors}{extra_sensors}</sensor>
   <actuator>{robot.reference_actuators}</actuator>
 </mujoco>"""
 
