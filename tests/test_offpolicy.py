@@ -201,6 +201,33 @@ def test_contract_shapes_and_determinism():
                jax.tree.map(lambda x: x[1], other[0].learner.actor_params))  # seed 1 alone
 
 
+def test_warmup_stores_transitions_through_auto_reset():
+  env = make_fake("fake:PointMass", episode_length=3)
+  cfg = _small("ddpg", True, num_envs=2, learning_starts=7, buffer=BufferConfig(capacity=64))
+  a = OffPolicy(env, cfg, episode_length=3, eval_episodes=1)
+  assert a.warmup_iters == 4  # ceil(7 / 2)
+  warm = jax.jit(lambda c: a.iteration(c, warmup=True))
+  c0 = c = a.init([0])
+  reps = []
+  for _ in range(4):
+    c, r = warm(c)
+    reps.append(r)
+  d = jax.tree.map(lambda x: np.asarray(x[0, :8]), c.buffer.data)  # iteration t, env e: 2t + e
+  assert int(c.buffer.size[0]) == 8
+  np.testing.assert_array_equal(d.truncated, [0, 0, 0, 0, 1, 1, 0, 0])  # the 3-step cut
+  assert not d.terminated.any() and (np.abs(d.action) <= 1).all()
+  # next_obs is the step's own outcome, also at the cut (the final obs, not the reset one):
+  # PointMass moves pos (obs[:2]) by 0.1 * action.
+  np.testing.assert_allclose(d.next_obs[:, :2], d.obs[:, :2] + 0.1 * d.action, atol=1e-6)
+  np.testing.assert_array_equal(d.next_obs[:4], d.obs[2:6])
+  assert not np.allclose(d.next_obs[4:6], d.obs[6:8])  # a fresh episode after the cut
+  np.testing.assert_array_equal([float(r.episodes.count[0]) for r in reps], [0, 0, 2, 0])
+  assert int(c.window.count[0]) == 2  # both finished episodes' costs in the window
+  np.testing.assert_allclose(2 * float(CostWindow.mean(jax.tree.map(lambda x: x[0], c.window))),
+                             float(reps[2].episodes.cost[0]), rtol=1e-6)
+  assert _same((c.learner, c.lagrange), (c0.learner, c0.lagrange))  # no learning in warm-up
+
+
 class LinearCostBandit(ConstrainedBandit):
   """One step, reward `a`, cost `max(a, 0)`: smooth in `a`, so a deterministic actor gets a
   gradient everywhere. On `fake:Bandit` (step-shaped reward) DDPG's tanh actor saturates at

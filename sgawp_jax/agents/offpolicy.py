@@ -218,8 +218,11 @@ class OffPolicy:
     """Act, step all `S * N` envs in one call, store, then (unless `warmup`) update lambda
     (Lagrangian) and take `updates_per_iter` learner updates per seed.
 
-    Warm-up iterations report the same metric names with NaN learner metrics (no update
-    happened), so both kinds of iteration have one output structure.
+    Report.metrics (`[S]` each): the learner's means over the updates (critic_loss,
+    actor_loss, q; SAC: alpha, entropy; -Lag: cost_critic_loss, cost_q) and, Lagrangian,
+    lagrange_multiplier and episode_cost_estimate (the window's J_c, NaN until an episode
+    has finished). Warm-up iterations report the same names with NaN learner metrics (no
+    update happened), so both kinds of iteration have one output structure.
     """
     cfg = self.config
     keys = jax.vmap(lambda k: jax.random.split(k, 3))(carry.key)  # [S, 3, 2]

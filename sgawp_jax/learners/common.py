@@ -81,7 +81,8 @@ def init_cost_critic(key: jax.Array, spec: Spec, hidden: tuple[int, ...],
 
 
 def cost_critic_loss(params: Any, target_params: Any, hidden: tuple[int, ...], batch: Any,
-                     next_action: jax.Array, gamma: float) -> tuple[jax.Array, dict[str, jax.Array]]:
+                     next_action: jax.Array,
+                     gamma: float) -> tuple[jax.Array, dict[str, jax.Array]]:
   """`mean (y_c - Q_c(s, a))^2` with `y_c` from the target cost critic at `(s', a')`.
 
   Args:
@@ -95,6 +96,23 @@ def cost_critic_loss(params: Any, target_params: Any, hidden: tuple[int, ...], b
   qc = net.apply(params, batch.obs, batch.action)[0]
   loss = jnp.mean((qc - jax.lax.stop_gradient(y)) ** 2)
   return loss, {"cost_q": qc.mean(), "cost_target": y.mean()}
+
+
+def cost_critic_step(loss_fn: Callable[..., tuple[jax.Array, Any]], state: Any, batch: Any,
+                     key: jax.Array, opt: optax.GradientTransformation,
+                     tau: float) -> tuple[dict[str, Any], dict[str, jax.Array]]:
+  """One step of a learner's cost critic on `loss_fn(params, state, batch, key)` and the
+  soft update of its target.
+
+  Returns the new cost-critic fields (for `state.replace`) and the metrics
+  `cost_critic_loss`, `cost_q`.
+  """
+  params, opt_state, loss, aux = grad_step(loss_fn, state.cost_critic_params,
+                                           state.cost_critic_opt, opt, state, batch, key)
+  fields = dict(cost_critic_params=params, cost_critic_opt=opt_state,
+                target_cost_critic_params=soft_update(state.target_cost_critic_params, params,
+                                                      tau))
+  return fields, {"cost_critic_loss": loss, "cost_q": aux["cost_q"]}
 
 
 def cost_q(params: Any, hidden: tuple[int, ...], obs: jax.Array, action: jax.Array) -> jax.Array:

@@ -151,17 +151,12 @@ def update(state: DDPGState, batch: Transition, key: jax.Array,
     actor_params, actor_opt, a_loss, _ = grad_step(
         actor_loss, state.actor_params, state.actor_opt, a_opt, state, critic_params, batch.obs)
   else:
-    qc_params, qc_opt, qc_loss, qc_aux = grad_step(
-        cost_critic_loss, state.cost_critic_params, state.cost_critic_opt, c_opt, state,
-        batch, key)
+    cost, cost_metrics = common.cost_critic_step(cost_critic_loss, state, batch, key, c_opt,
+                                                 cfg.tau)
     lam = jnp.zeros(()) if multiplier is None else multiplier
     actor_params, actor_opt, a_loss, _ = grad_step(
         actor_loss, state.actor_params, state.actor_opt, a_opt, state, critic_params,
-        batch.obs, qc_params, jax.lax.stop_gradient(lam))
-    cost = dict(cost_critic_params=qc_params, cost_critic_opt=qc_opt,
-                target_cost_critic_params=soft_update(state.target_cost_critic_params,
-                                                      qc_params, cfg.tau))
-    cost_metrics = {"cost_critic_loss": qc_loss, "cost_q": qc_aux["cost_q"]}
+        batch.obs, cost["cost_critic_params"], jax.lax.stop_gradient(lam))
   new = state.replace(
       actor_params=actor_params, critic_params=critic_params,
       target_actor_params=soft_update(state.target_actor_params, actor_params, cfg.tau),

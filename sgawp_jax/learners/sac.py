@@ -155,17 +155,12 @@ def update(state: SACState, batch: Transition, key: jax.Array,
         actor_loss, state.actor_params, state.actor_opt, a_opt, state, critic_params,
         batch.obs, ka)
   else:
-    qc_params, qc_opt, qc_loss, qc_aux = grad_step(
-        cost_critic_loss, state.cost_critic_params, state.cost_critic_opt, c_opt, state,
-        batch, kc)
+    cost, cost_metrics = common.cost_critic_step(cost_critic_loss, state, batch, kc, c_opt,
+                                                 cfg.tau)
     lam = jnp.zeros(()) if multiplier is None else multiplier
     actor_params, actor_opt, a_loss, logp = grad_step(
         actor_loss, state.actor_params, state.actor_opt, a_opt, state, critic_params,
-        batch.obs, ka, qc_params, jax.lax.stop_gradient(lam))
-    cost = dict(cost_critic_params=qc_params, cost_critic_opt=qc_opt,
-                target_cost_critic_params=soft_update(state.target_cost_critic_params,
-                                                      qc_params, cfg.tau))
-    cost_metrics = {"cost_critic_loss": qc_loss, "cost_q": qc_aux["cost_q"]}
+        batch.obs, ka, cost["cost_critic_params"], jax.lax.stop_gradient(lam))
   if cfg.autotune_alpha:
     log_alpha, alpha_opt, _, _ = grad_step(alpha_loss, state.log_alpha, state.alpha_opt, al_opt,
                                            logp, -float(state.spec.action_size))
