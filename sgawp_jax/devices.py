@@ -54,6 +54,13 @@ def available(devices: int | None = None) -> list[Any]:
   return devs[:n]
 
 
+def count(devices: int | None = None) -> int | None:
+  """What `Trainer(devices=...)` gets from the `--devices` flag: the device count, or None
+  when that is one device (then the run is exactly the unsharded program)."""
+  n = len(available(devices))
+  return n if n > 1 else None
+
+
 def make_mesh(devices: int | None = None) -> Mesh:
   """A 1-D mesh (axis `AXIS`) over `available(devices)`."""
   return Mesh(np.array(available(devices)), (AXIS,))

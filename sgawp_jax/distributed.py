@@ -73,6 +73,26 @@ def initialize(coordinator: str | None = None, num_processes: int | None = None,
   return True
 
 
+def train_command(cmd: Any) -> list[dict[str, Any]]:
+  """`sgawp train` over several processes (after `initialize`): every process runs the
+  same program over all devices; process 0 shows progress and prints the last
+  evaluation. No run directory is written: orbax checkpoints of arrays that span
+  processes need every process to save into one shared directory, not supported yet."""
+  from sgawp_jax import devices  # pylint: disable=g-import-not-at-top
+  from sgawp_jax.loop import train  # pylint: disable=g-import-not-at-top
+  o = cmd.output
+  if o.resume:
+    raise ValueError("--resume is not supported over several processes yet")
+  rows = train(cmd.run, cmd.algo, cmd.config, progress=o.progress and is_main(),
+               devices=len(devices.available(o.devices)))
+  last = [r for r in rows if r["step"] == rows[-1]["step"]] if rows else []
+  if is_main() and last:
+    from sgawp_jax.train_cli import final_line  # pylint: disable=g-import-not-at-top
+    print(final_line(last, cmd.run.eval_episodes, name=cmd.algo, env=cmd.run.env) +
+          " (nothing written: several processes)")
+  return rows
+
+
 def is_main() -> bool:
   """True on process 0 (the one that writes run directories and prints)."""
   import jax  # pylint: disable=g-import-not-at-top

@@ -60,6 +60,14 @@ class Output:
   """sgawp: a whole named config (see the description above)."""
   cost_limit: float | None = None
   """The -lag algorithms: episode-cost limit of the Lagrange multiplier (default 25)."""
+  devices: int | None = None
+  """Shard over the first N devices (default: all; one device runs the unsharded
+  program). Not part of the run: a resume may use another count (docs/devices.md)."""
+  coordinator: str | None = None
+  """host:port of process 0, to span several processes (or JAX_COORDINATOR_ADDRESS);
+  with --num-processes and --process-id (or JAX_NUM_PROCESSES, JAX_PROCESS_ID)."""
+  num_processes: int | None = None
+  process_id: int | None = None
 
 
 def _command_type(spec: algos.AlgoSpec) -> type:
@@ -122,11 +130,17 @@ def parse_train(argv: Sequence[str]) -> Any:
 
 def train_main(argv: Sequence[str]) -> None:
   """`sgawp train ...`: trains, then prints the final evaluation."""
-  from sgawp_jax.loop import train  # pylint: disable=g-import-not-at-top
+  from sgawp_jax import devices, distributed  # pylint: disable=g-import-not-at-top
   cmd = parse_train(argv)
   o = cmd.output
+  # Before anything touches a device: joining other processes fixes the device list.
+  if distributed.initialize(o.coordinator, o.num_processes, o.process_id):
+    distributed.train_command(cmd)
+    return
+  from sgawp_jax.loop import train  # pylint: disable=g-import-not-at-top
   rows = train(cmd.run, cmd.algo, cmd.config, out=o.out, resume=o.resume, overwrite=o.overwrite,
-               tensorboard=o.tensorboard, progress=o.progress)
+               tensorboard=o.tensorboard, progress=o.progress,
+               devices=devices.count(o.devices))
   last = [r for r in rows if r["step"] == rows[-1]["step"]] if rows else []
   if last:
     print(final_line(last, cmd.run.eval_episodes, name=json.load(
