@@ -12,7 +12,9 @@ Measures, in this order (the most wanted figures first, so a cut-off run still h
    warm-up plus `--warm-iters` learning iterations before the timed chunks);
 4. CarGoal2 and DoggoGoal2 as in 2;
 5. PointGoal2 at 16k with the full scene for every env (no active-set step) and with 8
-   solver iterations, to see whether the active set still pays on an accelerator.
+   solver iterations, to see whether the active set still pays on an accelerator;
+with several devices, after 2: PointGoal2 at the two largest sizes split over all of
+them (`sgawp_jax.devices.ShardedStep`), against one device.
 
 Robustness: each group runs in its own worker process under a time budget (a compile that
 hangs or an OOM cannot take the whole run down), sizes run small to large and a group
@@ -97,17 +99,25 @@ def env_group(g: dict[str, Any]) -> None:
     try:
       raw = _make_env(g["env"], **g["overrides"])
       env = W.wrap_for_training(_FullScene(raw) if g["variant"] == "full_scene" else raw)
-      steps = g["scan"]
+      steps, place = g["scan"], (lambda x: x)
+      if g["variant"] == "all_devices":  # the batch split over every device, shard_map step
+        from sgawp_jax import devices  # pylint: disable=g-import-not-at-top
+        pl = devices.Placement(devices.make_mesh(), "seed", jax.device_count())
+        env = pl.wrap_env(env)
+        spec = jax.sharding.NamedSharding(pl.mesh, jax.sharding.PartitionSpec(devices.AXIS))
+        place = lambda tree: jax.lax.with_sharding_constraint(
+            tree, jax.tree.map(lambda _: spec, tree))
+        rec["devices"] = pl.size
 
       def run(state, key):
         def body(s, k):
-          a = jax.random.uniform(k, (n, env.action_size), minval=-1.0, maxval=1.0)
+          a = place(jax.random.uniform(k, (n, env.action_size), minval=-1.0, maxval=1.0))
           s = env.step(s, a)
-          return s, s.reward.mean()
-        return jax.lax.scan(body, state, jax.random.split(key, steps))
+          return place(s), s.reward.mean()
+        return jax.lax.scan(body, place(state), jax.random.split(key, steps))
 
       t = time.time()
-      state = jax.jit(env.reset)(jax.random.split(jax.random.PRNGKey(0), n))
+      state = jax.jit(lambda k: place(env.reset(k)))(jax.random.split(jax.random.PRNGKey(0), n))
       exe = jax.jit(run, donate_argnums=0).lower(state, jax.random.PRNGKey(1)).compile()
       compile_s = time.time() - t
       state, _ = exe(state, jax.random.PRNGKey(1))  # first run: warm caches, episode mix
@@ -206,7 +216,7 @@ GROUPS = {"env": env_group, "train": train_group, "info": info_group}
 
 # ---- parent side -----------------------------------------------------------------------------
 
-def plan(a: argparse.Namespace, accel: bool) -> list[dict[str, Any]]:
+def plan(a: argparse.Namespace, accel: bool, n_dev: int = 1) -> list[dict[str, Any]]:
   """The groups, most wanted first, with their share of the budget (fractions)."""
   if a.tiny:
     sizes, seeds, scan = [4, 8], [2], 2
@@ -240,6 +250,8 @@ def plan(a: argparse.Namespace, accel: bool) -> list[dict[str, Any]]:
       "warm_iters": 2 if a.tiny else 10, "max_iters": 20 if a.tiny else 2000,
       "min_time_s": min_t, "share": share, "episode_length": ep}
   groups = [{"group": "info", "share": 0.0}, env_g(env_names[0], 0.2)]
+  if n_dev > 1:  # the same env over every device (target: 2 devices >= 1.8x one)
+    groups.append(env_g(env_names[0], 0.1, "all_devices", sz=sizes[-2:]))
   for algo in a.algos:
     groups.append(train_g(algo, {"ppo": ppo, "sgawp": sg}[algo], 0.15 if algo == "ppo" else 0.2))
   groups += [env_g(e, 0.17) for e in env_names[1:]]
@@ -281,7 +293,8 @@ def _run_worker(g: dict[str, Any], timeout_s: float, env: dict[str, str],
 def _fmt(r: dict[str, Any]) -> str:
   if r["kind"] == "info":
     return f"device: {r['device_kind']} ({r['platform']}, {r['device_count']} device(s))"
-  what = (f"{r['env']} n={r['num_envs']} {r['variant']}" if r["kind"] == "env"
+  what = (f"{r['env']} n={r['num_envs']} {r['variant']}" + (f" x{r['devices']}" if r.get(
+      "devices") else "") if r["kind"] == "env"
           else f"train {r['algo']} {r['env']} seeds={r['seeds']}")
   if "error" in r or "skipped" in r:
     return f"{what:<42} {r.get('error') or 'skipped: ' + r['skipped']}"
@@ -341,7 +354,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
   groups = plan(a, accel=False)
   err = _run_worker(groups[0], 120, env, on_result)
   accel = bool(res["device"]) and res["device"]["platform"] != "cpu"
-  groups = plan(a, accel)
+  groups = plan(a, accel, res["device"]["device_count"] if res["device"] else 1)
   if err:
     res["groups"].append({"group": "info", "error": err})
   for i, g in enumerate(groups[1:]):
