@@ -41,8 +41,9 @@ def env_rollout(env, lay, actions) -> dict[str, np.ndarray]:
 
 
 def max_err(a, b) -> np.ndarray:
-  """`[T]` max abs difference per step."""
-  return np.abs(np.asarray(a) - np.asarray(b)).reshape(len(a), -1).max(-1)
+  """`[T]` max abs difference per step (0 where there is nothing to compare)."""
+  d = np.abs(np.asarray(a) - np.asarray(b)).reshape(len(a), -1)
+  return d.max(-1, initial=0.0)
 
 
 # ---- bad input, defaults ------------------------------------------------------------
