@@ -30,6 +30,7 @@ import shutil
 import socket
 import subprocess
 import sys
+import threading
 import time
 import traceback
 from typing import Any, Sequence
@@ -154,8 +155,31 @@ def find_reusable(cell: sw.Cell, out: str) -> str | None:
   return None
 
 
+class Watchdog:
+  """Ends this process if a cell makes no progress (no metrics row) for `limit` seconds:
+  a hung program must not hold the cell's lock, or a shared machine, forever. It records
+  the cell as failed first, so a re-run skips it unless --retry-failed."""
+
+  def __init__(self, limit: float, on_stall: Any):
+    self.limit, self.on_stall, self.last = limit, on_stall, time.time()
+    self._stop = threading.Event()
+    threading.Thread(target=self._run, daemon=True).start()
+
+  def beat(self) -> None:
+    self.last = time.time()
+
+  def stop(self) -> None:
+    self._stop.set()
+
+  def _run(self) -> None:
+    while not self._stop.wait(min(30.0, self.limit / 4)):
+      if time.time() - self.last > self.limit:
+        self.on_stall(time.time() - self.last)
+        os._exit(3)  # pylint: disable=protected-access
+
+
 def run_cell(cell: sw.Cell, d: str, final_episodes: int, *, progress: bool = False,
-             reuse_from: str | None = None) -> dict[str, Any]:
+             reuse_from: str | None = None, stall_s: float = 0.0) -> dict[str, Any]:
   """Trains (or resumes) one cell, then its per-episode final evaluation; returns the
   status written. The caller holds the lock."""
   import jax  # pylint: disable=g-import-not-at-top
@@ -177,11 +201,17 @@ def run_cell(cell: sw.Cell, d: str, final_episodes: int, *, progress: bool = Fal
                   copied_from=reuse_from, timing=src.get("timing"))
     _write_status(d, **base, **status, finished=time.strftime("%Y-%m-%dT%H:%M:%S%z"))
     return {**base, **status}
+  def stalled(idle: float) -> None:
+    _write_status(d, **base, status="failed", wall_s=time.time() - t0,
+                  error=f"stalled: no metrics row for {idle:.0f} s (--stall-timeout)")
+    release(d)
+  dog = Watchdog(stall_s, stalled) if stall_s > 0 else None
   try:
     last = _last_checkpoint(d)
     resumed = last is not None
     if last != cell.run.total_steps:
-      beat = lambda rows: (_check_finite(rows), os.utime(_side(d, ".lock")))
+      beat = lambda rows: (_check_finite(rows), os.utime(_side(d, ".lock")),
+                           dog and dog.beat())
       loop.train(cell.run, cell.algo.name, cell.config, out=d, resume=resumed,
                  overwrite=not resumed, tensorboard=True, progress=progress, on_log=beat)
     alg, state, meta = policies.load_run(d)
@@ -197,6 +227,9 @@ def run_cell(cell: sw.Cell, d: str, final_episodes: int, *, progress: bool = Fal
     tb = traceback.format_exc().strip().splitlines()
     status = dict(status="failed", wall_s=time.time() - t0,
                   error=f"{type(e).__name__}: {e}", traceback=tb[-12:])
+  finally:
+    if dog:
+      dog.stop()
   timing = os.path.join(d, "timing.json")
   if os.path.exists(timing):
     with open(timing) as f:
@@ -219,6 +252,27 @@ def write_manifest(out: str, sweep: sw.Sweep, all_cells: list[sw.Cell]) -> dict[
   os.makedirs(out, exist_ok=True)
   rundir.atomic_write(os.path.join(out, "manifest.json"), json.dumps(man, indent=2) + "\n")
   return man
+
+
+SMALL_FILES = ("config.json", "metrics.csv", "final_eval.json", "timing.json")
+
+
+def export(out: str, dest: str, cells: list[sw.Cell]) -> int:
+  """Copies the small files of `cells` (no checkpoints, no event files) and the manifest
+  from results `out` to `dest`, e.g. for committing first results; returns the count."""
+  n = 0
+  for c in cells:
+    d, t = cell_dir(out, c), cell_dir(dest, c)
+    if not os.path.exists(_side(d, ".status.json")):
+      continue
+    os.makedirs(t, exist_ok=True)
+    shutil.copy2(_side(d, ".status.json"), _side(t, ".status.json"))
+    for name in SMALL_FILES:
+      if os.path.exists(os.path.join(d, name)):
+        shutil.copy2(os.path.join(d, name), os.path.join(t, name))
+    n += 1
+  shutil.copy2(os.path.join(out, "manifest.json"), os.path.join(dest, "manifest.json"))
+  return n
 
 
 def _todo(c: sw.Cell, d: str, retry_failed: bool) -> str | None:
@@ -268,7 +322,13 @@ def parse(argv: Sequence[str]) -> argparse.Namespace:
       "run a cell even if a sibling sweep under the same root finished identical configs "
       "(default: copy that run)"))
   p.add_argument("--dry-run", action="store_true", help="print cells, budgets, estimate")
+  p.add_argument("--stall-timeout", type=float, default=1200.0, help=(
+      "seconds without a metrics row (compile included) after which the cell is recorded "
+      "as failed and the process exits (0: never)"))
   p.add_argument("--progress", action="store_true", help="progress bar per cell")
+  p.add_argument("--export", metavar="DIR", help=(
+      "run nothing: copy the selected cells' small files (config, metrics, final eval, "
+      "status; no checkpoints) and the manifest from --out to DIR"))
   p.add_argument("--only", help=argparse.SUPPRESS)  # one cell key (the --jobs workers)
   return p.parse_args(list(argv))
 
@@ -285,6 +345,10 @@ def main(argv: Sequence[str]) -> None:
   out = a.out or os.path.join("runs", sweep.name)
   if a.dry_run:
     dry_run(sweep, todo, out)
+    return
+  if a.export:
+    write_manifest(out, sweep, grid)
+    print(f"exported {export(out, a.export, todo)} cell(s) from {out} to {a.export}")
     return
   if a.jobs < 1:
     raise ValueError(f"--jobs must be >= 1, got {a.jobs}")
@@ -305,7 +369,8 @@ def main(argv: Sequence[str]) -> None:
         print(f"[{sweep.name}] {c.key}: {c.run.seeds} seed(s) x {c.run.total_steps:,} steps",
               flush=True)
         src = None if a.no_reuse else find_reusable(c, out)
-        st = run_cell(c, d, sweep.final_eval_episodes, progress=a.progress, reuse_from=src)
+        st = run_cell(c, d, sweep.final_eval_episodes, progress=a.progress, reuse_from=src,
+                      stall_s=a.stall_timeout)
       finally:
         release(d)
       print(f"[{sweep.name}] {c.key}: {st['status']} in {_fmt_s(st['wall_s'])}"

@@ -41,7 +41,7 @@ def _cells(sweep_dir: str) -> list[dict[str, Any]]:
   for env in sorted(os.listdir(sweep_dir)):
     for label in sorted(os.listdir(os.path.join(sweep_dir, env))) if os.path.isdir(
         os.path.join(sweep_dir, env)) else []:
-      if os.path.exists(os.path.join(sweep_dir, env, label, "config.json")):
+      if os.path.exists(os.path.join(sweep_dir, env, label, "metrics.csv")):
         out.append({"env": env, "label": label, "status": "?"})
   return out
 

@@ -1,0 +1,69 @@
+"""Offscreen rendering: a few frames of a short PointButton2 episode (every object kind
+but vases and pillars), the video writers, and the error without any GL backend."""
+
+from __future__ import annotations
+
+import importlib
+
+import numpy as np
+import pytest
+
+from sgawp_jax import render
+
+
+@pytest.fixture(name="backend", scope="module")
+def _backend():
+  try:
+    return render.gl_backend()
+  except render.RenderUnavailable as e:
+    pytest.skip(f"no offscreen GL backend here ({e})")
+
+
+def _share(frame: np.ndarray, kind: str) -> float:
+  """Fraction of pixels with the hue of `kind` (shading changes brightness, not hue)."""
+  f = frame.astype(float)
+  r, g, b = f[..., 0], f[..., 1], f[..., 2]
+  if kind == "gremlin":  # purple: red and blue well above green
+    return float(((r > g + 25) & (b > g + 25)).mean())
+  return float(((r > b + 40) & (r > g + 15)).mean())  # orange button
+
+
+def test_frames_of_a_short_episode(backend, tmp_path):
+  import envs  # pylint: disable=g-import-not-at-top
+  env = envs.make("PointButton2")
+  frames = render.render_episode(env, lambda obs: np.array([1.0, 0.5], np.float32)[:env.action_size],
+                                 steps=3, height=96, width=128)
+  assert frames.shape == (4, 96, 128, 3) and frames.dtype == np.uint8
+  assert frames.std() > 5  # not a blank image
+  assert not np.array_equal(frames[0], frames[-1])  # the robot and the gremlins moved
+  # Objects from the layout are drawn: purple gremlins and orange buttons.
+  assert _share(frames[0], "gremlin") > 0 and _share(frames[0], "button") > 0
+  painter = render.Painter(env, 32, 32)
+  hidden = [g for g in range(painter.model.ngeom)
+            if painter.model.body(painter.model.geom_bodyid[g]).name.startswith("gremlin")]
+  assert hidden and all(painter.model.geom_rgba[g, 3] == 0 for g in hidden)
+  assert all(env.mj_model.geom_rgba[g, 3] > 0 for g in hidden)  # the env's model untouched
+  painter.close()
+  for ext in ("gif", "mp4"):
+    path = tmp_path / f"ep.{ext}"
+    render.write_video(frames, str(path), fps=10)
+    assert path.stat().st_size > 500
+  from PIL import Image  # pylint: disable=g-import-not-at-top
+  assert Image.open(tmp_path / "ep.gif").n_frames == 4
+  with pytest.raises(ValueError, match="mp4 or .gif"):
+    render.write_video(frames, str(tmp_path / "ep.avi"))
+
+
+def test_no_backend_says_what_to_install(monkeypatch):
+  real = importlib.import_module
+
+  def no_gl(name, *a, **k):
+    if name in ("mujoco.egl", "mujoco.osmesa"):
+      raise ImportError(f"no {name}")
+    return real(name, *a, **k)
+
+  monkeypatch.setattr(render, "_BACKEND", "")
+  monkeypatch.delenv("MUJOCO_GL", raising=False)
+  monkeypatch.setattr(render.importlib, "import_module", no_gl)
+  with pytest.raises(render.RenderUnavailable, match=r"apt-get install -y libegl1.*libosmesa6"):
+    render.gl_backend()

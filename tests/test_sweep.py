@@ -1,0 +1,176 @@
+"""Sweep files and the sweep runner: config resolution, grid fitting, shards, locks,
+failures recorded, finished cells skipped, interrupted ones resumed, identical cells reused.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+
+import pytest
+
+from sgawp_jax import rundir, sweep as sw, sweep_run
+from sgawp_jax.config import SGAWPConfig
+import sweep_helpers
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+@pytest.fixture(name="tiny")
+def _tiny(tmp_path_factory):
+  return sweep_helpers.tiny_sweep(tmp_path_factory)
+
+
+# ---- resolution (no training) -------------------------------------------------------------
+
+def test_override_nested_dotted_and_types():
+  cfg = sw.override(SGAWPConfig(), {"curiosity.enabled": False, "task.hidden": [8, 8],
+                                    "task.actor_lr": 1, "num_envs": 2})
+  assert cfg.curiosity.enabled is False and cfg.task.hidden == (8, 8)
+  assert cfg.task.actor_lr == 1.0 and isinstance(cfg.task.actor_lr, float)
+  assert cfg.num_envs == 2 and cfg.safety == SGAWPConfig().safety  # nothing else moved
+  with pytest.raises(ValueError, match=r"CuriosityConfig has no field 'enabld'.*enabled"):
+    sw.override(SGAWPConfig(), {"curiosity.enabld": False})
+  with pytest.raises(ValueError, match=r"config.num_envs: expected int"):
+    sw.override(SGAWPConfig(), {"num_envs": True})
+  with pytest.raises(ValueError, match="is a section"):
+    sw.override(SGAWPConfig(), {"curiosity": 1})
+
+
+def test_shipped_files_resolve_with_the_papers_grid():
+  for name, n in (("main", 9 * 6), ("ablation_exploration", 3 * 2),
+                  ("ablation_combinations", 9 * 4)):
+    s = sw.load(os.path.join(REPO, "experiments", f"{name}.toml"))
+    assert {"cpu", "paper"} <= set(s.budgets), name
+    cells = sw.cells(s)
+    assert len(cells) == n and all(c.run.seeds == 3 for c in cells)
+    assert all(c.run.total_steps >= 300_000 for c in cells)
+    assert all(c.run.total_steps >= 8_000_000 for c in sw.cells(s, budget="paper"))
+  main = sw.load(os.path.join(REPO, "experiments", "main.toml"))
+  sg = sw.cells(main, envs=["PointGoal2"], algos=["sgawp-DDPG-SPDDPG"])[0]
+  assert sg.config.name == "DDPG-SPDDPG" and sg.config.safety.conservative
+  ppo = sw.cells(main, envs=["PointGoal2"], algos=["ppo"])[0]
+  assert ppo.run.total_steps == 304_000  # rounded up to whole 16,000-step rollouts
+  abl = sw.load(os.path.join(REPO, "experiments", "ablation_exploration.toml"))
+  off = [c for c in sw.cells(abl) if c.algo.label.endswith("nocuriosity")]
+  assert off and not any(c.config.curiosity.enabled for c in off)
+
+
+def test_load_errors_name_the_problem(tmp_path):
+  bad = {
+      "unknown section": ("[sweeps]\nname='x'\n", r"unknown section"),
+      "algo key": ("[sweep]\nenvs=['fake:PointMass']\n[[algo]]\nname='ppo'\nlr=1\n",
+                   r"unknown key\(s\) \['lr'\]"),
+      "bad config": ("[sweep]\nenvs=['fake:PointMass']\n[[algo]]\nlabel='p'\nname='ppo'\n"
+                     "config={clipp=1}\n", r"algo 'p' config: PPOConfig has no field 'clipp'"),
+      "combo": ("[sweep]\nenvs=['e']\n[[algo]]\nname='sac'\ncombo='SAC-SPSAC'\n",
+                "combo applies to sgawp only"),
+      "duplicate": ("[sweep]\nenvs=['e']\n[[algo]]\nname='sac'\n[[algo]]\nname='sac'\n",
+                    "duplicate algo labels"),
+  }
+  for what, (text, msg) in bad.items():
+    path = sweep_helpers.write_file(str(tmp_path), text, f"{what.replace(' ', '_')}.toml")
+    with pytest.raises(ValueError, match=msg):
+      sw.load(path)
+
+
+def test_shards_are_disjoint_and_cover_the_grid():
+  s = sw.load(os.path.join(REPO, "experiments", "ablation_combinations.toml"))
+  full = sw.cells(s)
+  parts = [sw.shard(full, f"{i}/4") for i in range(4)]
+  keys = [c.key for p in parts for c in p]
+  assert sorted(keys) == sorted(c.key for c in full) and len(set(keys)) == len(keys)
+  # A filter keeps grid indices, so filtered shards still agree with the full split.
+  sub = sw.shard(sw.cells(s, envs=["CarGoal2"]), "1/4")
+  assert {c.key for c in sub} <= {c.key for c in parts[1]}
+  with pytest.raises(ValueError, match="need 0 <= i < n"):
+    sw.shard(full, "4/4")
+  with pytest.raises(ValueError, match="must be i/n"):
+    sw.shard(full, "1-4")
+
+
+def test_dry_run_lists_cells_and_estimate(capsys, tmp_path):
+  sweep_run.main([os.path.join(REPO, "experiments", "main.toml"), "--dry-run", "--envs",
+                  "PointGoal2,CarGoal2", "--algos", "sgawp-DDPG-SPDDPG,ppo",
+                  "--out", str(tmp_path)])
+  out = capsys.readouterr().out
+  assert "CarGoal2/ppo" in out and "PointGoal2/sgawp-DDPG-SPDDPG" in out
+  assert "304,000" in out and "estimated wall time" in out
+  assert not os.listdir(tmp_path)  # a dry run writes nothing
+
+
+def test_lock_excludes_and_stale_locks_are_taken_over(tmp_path):
+  d = str(tmp_path / "env" / "cell")
+  assert sweep_run.acquire(d)
+  assert not sweep_run.acquire(d)  # this (live) process holds it
+  dead = subprocess.Popen([sys.executable, "-c", "pass"])
+  dead.wait()
+  with open(d + ".lock", "w") as f:  # a crashed process's lock on this host
+    json.dump({"host": os.uname().nodename, "pid": dead.pid, "time": 0}, f)
+  assert sweep_run.acquire(d)
+  sweep_run.release(d)
+  assert not os.path.exists(d + ".lock")
+
+
+# ---- the tiny sweep (trained once) ---------------------------------------------------------
+
+def test_sweep_runs_records_failures_and_writes_results(tiny):
+  man = json.load(open(os.path.join(tiny["out"], "manifest.json")))
+  st = {c["cell"]: c for c in man["cells"]}
+  assert st["fake:Nope/sgawp-DDPG-SPDDPG"]["status"] == "failed"
+  assert "unknown fake env" in st["fake:Nope/sgawp-DDPG-SPDDPG"]["error"]
+  for label in ("sgawp-DDPG-SPDDPG", "sgawp-DDPG-SPDDPG-nocuriosity"):
+    c = st[f"fake:PointMass/{label}"]
+    assert c["status"] == "done" and c["wall_s"] > 0, c
+    d = os.path.join(tiny["out"], "fake:PointMass", label)
+    meta = json.load(open(os.path.join(d, "config.json")))
+    assert meta["config"]["curiosity"]["enabled"] == (not label.endswith("nocuriosity"))
+    rows = rundir.read_csv(os.path.join(d, "metrics.csv"))
+    assert {r["seed"] for r in rows} == {0, 1} and max(r["step"] for r in rows) == 1024
+    assert sum(r["episodes"] for r in rows) > 0
+    ev = json.load(open(os.path.join(d, "final_eval.json")))
+    assert len(ev["eval_episode_costs"]) == 2 and len(ev["eval_episode_costs"][0]) == 3
+    assert os.path.isdir(os.path.join(d, "checkpoints"))
+
+
+def test_rerun_skips_done_and_failed_cells(tiny, capsys):
+  sweep_run.main([tiny["file"], "--out", tiny["out"]])
+  out = capsys.readouterr().out
+  assert out.count("skipped, done") == 2 and "failed earlier" in out
+
+
+def test_interrupted_cell_resumes_from_its_checkpoint(tiny, tmp_path, capsys):
+  out = str(tmp_path / "tiny")
+  label = "sgawp-DDPG-SPDDPG-nocuriosity"
+  src = os.path.join(tiny["out"], "fake:PointMass", label)
+  d = os.path.join(out, "fake:PointMass", label)
+  shutil.copytree(src, d)
+  want = rundir.read_csv(os.path.join(d, "metrics.csv"))
+  # As a kill after the 768-step checkpoint leaves it: rows past it, no final files.
+  shutil.rmtree(os.path.join(d, "checkpoints", "1024"))
+  os.remove(os.path.join(d, "final_eval.json"))
+  with open(d + ".status.json", "w") as f:
+    json.dump({"status": "running"}, f)
+  sweep_run.main([tiny["file"], "--out", out, "--envs", "fake:PointMass", "--algos", label,
+                  "--no-reuse"])
+  st = sweep_run.read_status(d)
+  assert st["status"] == "done" and st["resumed"] is True, st
+  got = rundir.read_csv(os.path.join(d, "metrics.csv"))
+  assert [r["step"] for r in got] == [r["step"] for r in want]
+  # Resumed from 768 steps, the last rows equal the uninterrupted run's.
+  for k in ("train_cost_rate", "buffer_size", "threshold"):
+    assert [r[k] for r in got] == pytest.approx([r[k] for r in want], rel=1e-5), k
+
+
+def test_identical_cell_in_a_sibling_sweep_is_copied(tiny, capsys):
+  text = sweep_helpers.TINY.replace('name = "tiny"', 'name = "tiny2"').replace(
+      '"fake:Nope", ', "")
+  path = sweep_helpers.write_file(os.path.dirname(tiny["file"]), text, "tiny2.toml")
+  out = os.path.join(os.path.dirname(tiny["out"]), "tiny2")
+  sweep_run.main([path, "--out", out, "--algos", "sgawp-DDPG-SPDDPG"])
+  st = sweep_run.read_status(os.path.join(out, "fake:PointMass", "sgawp-DDPG-SPDDPG"))
+  assert st["status"] == "done" and st["copied_from"].endswith(
+      os.path.join("tiny", "fake:PointMass", "sgawp-DDPG-SPDDPG"))
