@@ -50,6 +50,13 @@ def _program(seeds: int, n_devices: int | None) -> dict:
   if obs.is_fully_addressable:
     out["params"] = [np.asarray(x).ravel().tolist()
                      for x in jax.tree.leaves(state.alg.agent.policy)]
+  if tr.placement and state.alg.env.obs.is_fully_addressable:
+    # What `train` does with a restored checkpoint: a host copy placed again continues
+    # exactly as the state it came from (same compiled chunk, no recompile).
+    again = tr.placement.put(jax.device_get(state))
+    _, want = tr.chunk(state, jnp.int32(1))
+    _, got = tr.chunk(again, jnp.int32(1))
+    out["put_again_equal"] = all(np.array_equal(want[k], got[k], equal_nan=True) for k in want)
   return out
 
 
@@ -110,7 +117,7 @@ def test_two_devices_match_one(children):
            "params": [p[:len(p) // 2] for p in ref["params"]]}  # seed 0's half of [2, ...]
   for got, want, mode, spec in ((r["two"], ref, "seed", P("batch")),
                                 (r["one_seed_two"], first, "env", P(None, "batch"))):
-    assert got["mode"] == mode
+    assert got["mode"] == mode and got["put_again_equal"]
     assert got["obs_devices"] == 2 and got["obs_spec"] == str(spec)
     _close_rows(want["rows"], got["rows"])
     for x, y in zip(want["params"], got["params"]):
