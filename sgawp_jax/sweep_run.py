@@ -386,8 +386,9 @@ def main(argv: Sequence[str]) -> None:
 
 def _run_jobs(a: argparse.Namespace, argv: Sequence[str], todo: list[sw.Cell], out: str) -> None:
   """Up to `a.jobs` cells at once, each in its own process (its own compile and lock)."""
-  base = [x for x in argv if not x.startswith("--jobs")]
-  base = [x for i, x in enumerate(base) if not (i and base[i - 1] == "--jobs")]
+  argv = list(argv)
+  base = [x for i, x in enumerate(argv)  # argv without `--jobs J` / `--jobs=J`
+          if not x.startswith("--jobs") and not (i and argv[i - 1] == "--jobs")]
   logs = os.path.join(out, "logs")
   os.makedirs(logs, exist_ok=True)
   running: list[tuple[subprocess.Popen, Any]] = []

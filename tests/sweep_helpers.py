@@ -11,7 +11,15 @@ from __future__ import annotations
 import os
 from typing import Any
 
-TINY = """
+_SMALL = """num_envs = 4
+learning_starts = 64
+updates_per_iter = 1
+"buffer.capacity" = 2048
+"task.hidden" = [16, 16]
+"safety.hidden" = [16, 16]
+"""
+
+TINY = f"""
 [sweep]
 name = "tiny"
 envs = ["fake:Nope", "fake:PointMass"]
@@ -33,13 +41,7 @@ label = "sgawp-DDPG-SPDDPG"
 name = "sgawp"
 combo = "DDPG-SPDDPG"
 [algo.config]
-num_envs = 4
-learning_starts = 64
-updates_per_iter = 1
-"buffer.capacity" = 2048
-"task.hidden" = [16, 16]
-"safety.hidden" = [16, 16]
-"curiosity.hidden" = [16]
+{_SMALL}"curiosity.hidden" = [16]
 "curiosity.feature_dim" = 8
 
 [[algo]]
@@ -47,13 +49,7 @@ label = "sgawp-DDPG-SPDDPG-nocuriosity"
 name = "sgawp"
 combo = "DDPG-SPDDPG"
 [algo.config]
-num_envs = 4
-learning_starts = 64
-updates_per_iter = 1
-"buffer.capacity" = 2048
-"task.hidden" = [16, 16]
-"safety.hidden" = [16, 16]
-"curiosity.enabled" = false
+{_SMALL}"curiosity.enabled" = false
 """
 
 _CACHE: dict[str, Any] = {}

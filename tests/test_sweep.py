@@ -174,3 +174,22 @@ def test_identical_cell_in_a_sibling_sweep_is_copied(tiny, capsys):
   st = sweep_run.read_status(os.path.join(out, "fake:PointMass", "sgawp-DDPG-SPDDPG"))
   assert st["status"] == "done" and st["copied_from"].endswith(
       os.path.join("tiny", "fake:PointMass", "sgawp-DDPG-SPDDPG"))
+
+
+def test_jobs_run_cells_in_worker_processes(tiny, tmp_path):
+  """--jobs 2: each cell in its own process with its own log; the failing fake:Nope
+  cells are cheap (they fail at make_env), so this times the process path, not training."""
+  out = str(tmp_path / "tiny")
+  shutil.copytree(tiny["out"], out)
+  sweep_run.main([tiny["file"], "--out", out, "--envs", "fake:Nope", "--retry-failed",
+                  "--jobs", "2"])
+  logs = sorted(os.listdir(os.path.join(out, "logs")))
+  assert logs == ["fake:Nope__sgawp-DDPG-SPDDPG-nocuriosity.log",
+                  "fake:Nope__sgawp-DDPG-SPDDPG.log"]
+  man = json.load(open(os.path.join(out, "manifest.json")))
+  st = {c["cell"]: c for c in man["cells"]}
+  assert st["fake:Nope/sgawp-DDPG-SPDDPG-nocuriosity"]["status"] == "failed"
+  assert st["fake:PointMass/sgawp-DDPG-SPDDPG"]["status"] == "done"  # untouched
+  ran = sweep_run.read_status(os.path.join(out, "fake:Nope", "sgawp-DDPG-SPDDPG"))
+  before = sweep_run.read_status(os.path.join(tiny["out"], "fake:Nope", "sgawp-DDPG-SPDDPG"))
+  assert ran["started"] != before["started"]  # retried by a worker, not left as copied
