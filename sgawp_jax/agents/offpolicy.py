@@ -12,8 +12,8 @@ target `c + gamma (1 - term) Q_c'(s', a')` and target network), make the actor m
 `sgawp_jax.lagrange` multiplier against a cost limit `d` (default 25 per 1000-step
 episode).
 
-How lambda is updated (and why): with 1000-step episodes and 16 synchronous envs, episodes
-finish in bursts of 16 every 1000 iterations, so "the episodes that finished in this
+How lambda is updated (and why): with 1000-step episodes and N synchronous envs, episodes
+finish in bursts of N every 1000 iterations, so "the episodes that finished in this
 iteration" is empty almost always. The carry instead keeps a ring of the costs of the last
 `cost_window` finished training episodes per seed; every learning iteration takes one Adam
 step of lambda against the ring's mean `J_c` (like OmniSafe, which steps lambda at every
@@ -52,18 +52,20 @@ def default_learner(algo: str = "sac", **overrides: Any) -> LearnerConfig:
 class OffPolicyConfig:
   """SAC / DDPG, optionally Lagrangian (SAC-Lag, DDPG-Lag). Sizes are per seed.
 
-  The defaults target a 1e6-step PointGoal2 run well under an hour on a 2-core CPU: one
-  256x256 / batch-256 SAC-Lag update costs ~6 ms there and a 16-env step ~2-3 ms, so 2
-  updates per 16 env steps (an update-to-data ratio of 1/8) keep an iteration near 15 ms,
-  about 1,000 env-steps/s.
+  The defaults target a 1e6-step PointGoal2 run well under an hour on a 2-core CPU. The
+  256x256 / batch-256 updates dominate (~9-10 CPU-ms each for SAC-Lag), and the MJX step
+  is latency-bound (32 envs cost about what 16 do), so 32 envs with 2 updates per
+  iteration: measured 1,240 env-steps per CPU-second for SAC-Lag against 660 with 16 envs
+  and 2 updates. That is a replay ratio of 2 * 256 / 32 = 16 sampled transitions per env
+  step, the same as each SGAWP learner's default (4 x 128 per 32 env steps).
   """
 
   learner: LearnerConfig = field(default_factory=default_learner)
   """The actor-critic learner (`algo` sac|ddpg); `conservative` must stay False."""
-  num_envs: int = 16
+  num_envs: int = 32
   """N: envs stepped per seed and iteration (= env steps per iteration; divides 16,000)."""
   updates_per_iter: int = 2
-  """Gradient updates per iteration (and seed): 2 per 16 env steps, see the class doc."""
+  """Gradient updates per iteration (and seed): 2 per 32 env steps, see the class doc."""
   learning_starts: int = 10_000
   """Env steps of uniform random actions (stored, no updates) before learning."""
   buffer: BufferConfig = field(default_factory=BufferConfig)
@@ -73,9 +75,10 @@ class OffPolicyConfig:
   lagrange: LagrangeConfig = field(
       default_factory=lambda: LagrangeConfig(cost_limit=25.0, init=0.0, lr=5e-4))
   """The multiplier (Lagrangian only). One Adam step per iteration, so lr 5e-4 lets lambda
-  move by up to ~0.5 per 1000-step episode of constant violation (16 envs)."""
-  cost_window: int = 16
-  """Finished training episodes whose mean cost is the multiplier's J_c (one burst of 16)."""
+  move by up to ~0.5 per 1000-step episode (1000 iterations) of constant violation."""
+  cost_window: int = 32
+  """Finished training episodes whose mean cost is the multiplier's J_c (one burst of the
+  32 envs' synchronous 1000-step episodes)."""
 
   def validate(self) -> None:
     self.learner.validate()
