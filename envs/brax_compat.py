@@ -82,7 +82,7 @@ class BraxEnv(brax_base.Env):
 
   @property
   def backend(self) -> str:
-    return "mjx"
+    return self._env.backend  # "mjx" or "mujoco" (envs.make's physics backend)
 
   @property
   def dt(self) -> float:

@@ -307,3 +307,15 @@ def test_scan_with_donated_carry_and_auto_reset():
   assert int(np.asarray(done).sum() + np.asarray(done2).sum()) == 2 * n  # steps 7 and 14
   np.testing.assert_array_equal(np.asarray(state.info["steps"]), 6)
   assert bool(jnp.all(jnp.isfinite(state.obs)))
+
+
+def test_brax_wrappers_reach_one_host_call():
+  """brax's training wrappers vmap `step`: one host call per batched step there too."""
+  from brax.envs.wrappers import training as bt  # pylint: disable=g-import-not-at-top
+  env = make("PointGoal0", backend="mujoco")
+  benv = bt.wrap(envs.to_brax(env), episode_length=5)
+  assert benv.backend == "mujoco"
+  keys = jax.random.split(jax.random.PRNGKey(0), 4)
+  state = jax.eval_shape(benv.reset, keys)
+  jaxpr = jax.make_jaxpr(benv.step)(state, jnp.zeros((4, env.action_size))).pretty_print()
+  assert jaxpr.count("pure_callback") == 1
