@@ -193,3 +193,13 @@ def test_jobs_run_cells_in_worker_processes(tiny, tmp_path):
   ran = sweep_run.read_status(os.path.join(out, "fake:Nope", "sgawp-DDPG-SPDDPG"))
   before = sweep_run.read_status(os.path.join(tiny["out"], "fake:Nope", "sgawp-DDPG-SPDDPG"))
   assert ran["started"] != before["started"]  # retried by a worker, not left as copied
+
+
+def test_watchdog_ends_a_stalled_process():
+  code = ("import time; from sgawp_jax.sweep_run import Watchdog\n"
+          "w = Watchdog(0.4, lambda idle: print('stalled', flush=True))\n"
+          "for _ in range(3): time.sleep(0.2); w.beat()\n"  # beats keep it alive
+          "print('alive', flush=True); time.sleep(30)\n")
+  p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60,
+                     cwd=REPO)
+  assert p.returncode == 3 and p.stdout.split() == ["alive", "stalled"], (p.stdout, p.stderr)
