@@ -9,7 +9,7 @@ Measures, in this order (the most wanted figures first, so a cut-off run still h
    actions, a jitted `lax.scan` of `--scan` steps) for PointGoal2 at 1k, 4k, 16k, 64k envs;
 3. end-to-end training env-steps/s of PPO and SGAWP on PointGoal2 with 1 and 8 seeds
    (`loop.Trainer`: compiled once; the policies are trained through the algorithm's
-   warm-up plus `--warm-iters` learning iterations before the timed chunks);
+   warm-up plus learning iterations (SGAWP 50, PPO 2) before one timed chunk);
 4. CarGoal2 and DoggoGoal2 as in 2;
 5. PointGoal2 at 16k with the full scene for every env (no active-set step) and with 8
    solver iterations, to see whether the active set still pays on an accelerator;
@@ -53,7 +53,10 @@ def _emit(rec: dict[str, Any]) -> None:
 
 def _peak() -> int | None:
   import jax  # pylint: disable=g-import-not-at-top
-  stats = jax.local_devices()[0].memory_stats() or {}
+  try:  # None on backends without allocator stats (CPU)
+    stats = jax.local_devices()[0].memory_stats() or {}
+  except Exception:  # pylint: disable=broad-except
+    return None  # e.g. after an OOM left the device unusable
   return stats.get("peak_bytes_in_use")
 
 
@@ -247,7 +250,10 @@ def plan(a: argparse.Namespace, accel: bool, n_dev: int = 1) -> list[dict[str, A
   ep = 40 if tr_env.startswith("fake:") else None
   train_g = lambda algo, cfg, share: {
       "group": "train", "algo": algo, "env": tr_env, "seeds": a.seeds or seeds, "config": cfg,
-      "warm_iters": 2 if a.tiny else 10, "max_iters": 20 if a.tiny else 2000,
+      # PPO's iteration is a whole rollout (2048 x 125 steps per seed on an accelerator):
+      # 2 updates before timing; SGAWP's is one env step per policy: 50 updates rounds.
+      "warm_iters": 2 if a.tiny or algo == "ppo" else (50 if accel else 10),
+      "max_iters": 20 if a.tiny else 2000,
       "min_time_s": min_t, "share": share, "episode_length": ep}
   groups = [{"group": "info", "share": 0.0}, env_g(env_names[0], 0.2)]
   if n_dev > 1:  # the same env over every device (target: 2 devices >= 1.8x one)

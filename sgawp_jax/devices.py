@@ -143,7 +143,8 @@ class Placement:
                                                                tree))
 
   def wrap_env(self, env: Any) -> "ShardedStep":
-    return ShardedStep(env, self)
+    """`env` with its step under `shard_map` (an earlier placement's wrapper replaced)."""
+    return ShardedStep(env.env if isinstance(env, ShardedStep) else env, self)
 
 
 class ShardedStep(Wrapper):
