@@ -203,3 +203,15 @@ def test_watchdog_ends_a_stalled_process():
   p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60,
                      cwd=REPO)
   assert p.returncode == 3 and p.stdout.split() == ["alive", "stalled"], (p.stdout, p.stderr)
+
+
+def test_trained_policy_reloads_for_rendering(tiny):
+  import numpy as np  # pylint: disable=g-import-not-at-top
+  from sgawp_jax import render  # pylint: disable=g-import-not-at-top
+  d = os.path.join(tiny["out"], "fake:PointMass", "sgawp-DDPG-SPDDPG")
+  act, meta = render.policy_act(d, seed=1)
+  a = np.asarray(act(np.zeros(6, np.float32)))
+  assert a.shape == (2,) and np.all(np.abs(a) <= 1) and meta["seed"] == 1
+  assert meta["step"] == 1024 and meta["name"] == "DDPG-SPDDPG"
+  with pytest.raises(ValueError, match=r"seed 5 is not in .*\[0, 1\]"):
+    render.policy_act(d, seed=5)
