@@ -161,14 +161,15 @@ def train_group(g: dict[str, Any]) -> None:
       spec = algos.get(g["algo"])
       cfg = _replace(spec.default(), g["config"])
       raw = _make_env(g["env"])
-      alg = spec.build(raw, cfg, episode_length=g.get("episode_length"), eval_episodes=1)
+      # An explicit length: the on-policy classes need one (None fails there today).
+      alg = spec.build(raw, cfg, episode_length=g.get("episode_length") or raw.episode_length,
+                       eval_episodes=1)
       spi = alg.steps_per_iter
       run = RunConfig(env=g["env"], seeds=s, log_every=spi, eval_every=spi,
                       checkpoint_every=spi, total_steps=spi * 10**6,  # only validated here
                       episode_length=g.get("episode_length"))
       tr = Trainer(alg, run)
-      t = time.time()
-      init, c1 = tr.compiled("init")
+      init, c1 = tr.compiled("init")  # each program compiled ahead of time, timed apart
       state = init()
       warm, c2 = tr.compiled("warmup", state)
       state = warm(state)
@@ -229,8 +230,8 @@ def plan(a: argparse.Namespace, accel: bool, n_dev: int = 1) -> list[dict[str, A
     sizes, seeds, scan = ([1 * K, 4 * K, 16 * K, 64 * K] if accel else [256, 1 * K]), \
         ([1, 8] if accel else [1, 2]), (50 if accel else 20)
   sizes = a.sizes or sizes
-  env_names = a.envs or (["PointGoal2"] if a.quick or a.tiny else
-                         ["PointGoal2", "CarGoal2", "DoggoGoal2"])
+  env_names = a.envs if a.envs is not None else (
+      ["PointGoal2"] if a.quick or a.tiny else ["PointGoal2", "CarGoal2", "DoggoGoal2"])
   min_t = 0.2 if a.tiny else (1.0 if accel else 2.0)
   env_g = lambda e, share, variant="active_set", over=None, sz=None: {
       "group": "env", "env": e, "sizes": sz or sizes, "scan": scan, "variant": variant,
@@ -255,8 +256,8 @@ def plan(a: argparse.Namespace, accel: bool, n_dev: int = 1) -> list[dict[str, A
       "warm_iters": 2 if a.tiny or algo == "ppo" else (50 if accel else 10),
       "max_iters": 20 if a.tiny else 2000,
       "min_time_s": min_t, "share": share, "episode_length": ep}
-  groups = [{"group": "info", "share": 0.0}, env_g(env_names[0], 0.2)]
-  if n_dev > 1:  # the same env over every device (target: 2 devices >= 1.8x one)
+  groups = [{"group": "info", "share": 0.0}] + [env_g(e, 0.2) for e in env_names[:1]]
+  if n_dev > 1 and env_names:  # the same env over every device (target: 2 devices >= 1.8x)
     groups.append(env_g(env_names[0], 0.1, "all_devices", sz=sizes[-2:]))
   for algo in a.algos:
     groups.append(train_g(algo, {"ppo": ppo, "sgawp": sg}[algo], 0.15 if algo == "ppo" else 0.2))
@@ -315,7 +316,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
   p.add_argument("--quick", action="store_true")
   p.add_argument("--tiny", action="store_true", help="the test suite's variant")
   p.add_argument("--budget-s", type=float, default=None, help="default 480 (quick 240)")
-  p.add_argument("--envs", nargs="+", default=None)
+  p.add_argument("--envs", nargs="*", default=None, help="none: no env throughput rows")
   p.add_argument("--sizes", nargs="+", type=int, default=None)
   p.add_argument("--seeds", nargs="+", type=int, default=None)
   p.add_argument("--train-env", default=None)
