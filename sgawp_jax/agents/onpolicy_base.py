@@ -148,9 +148,11 @@ class OnPolicy:
 
   base_name = "OnPolicy"
 
-  def __init__(self, env: Any, config: OnPolicyConfig, *, episode_length: int,
+  def __init__(self, env: Any, config: OnPolicyConfig, *, episode_length: int | None,
                eval_episodes: int):
     config.validate()
+    if episode_length is None:  # the env's own (1000 for the Safety-Gym tasks)
+      episode_length = env.episode_length
     if episode_length <= 0 or eval_episodes <= 0:
       raise ValueError(f"episode_length and eval_episodes must be positive, got "
                        f"{episode_length} and {eval_episodes}")
