@@ -161,7 +161,7 @@ def train_group(g: dict[str, Any]) -> None:
       spec = algos.get(g["algo"])
       cfg = _replace(spec.default(), g["config"])
       raw = _make_env(g["env"])
-      # An explicit length: the on-policy classes need one (None fails there today).
+      # An explicit length (before commit e86e768 the on-policy classes refused None).
       alg = spec.build(raw, cfg, episode_length=g.get("episode_length") or raw.episode_length,
                        eval_episodes=1)
       spi = alg.steps_per_iter
