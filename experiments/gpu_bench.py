@@ -1,6 +1,7 @@
 """Everything "massively vectorised" claims, measured on the first accelerator it meets.
 
     python experiments/gpu_bench.py [--out results.json] [--quick] [--budget-s 480]
+    (default --out runs/gpu_bench.json)
 
 Measures, in this order (the most wanted figures first, so a cut-off run still has them):
 
@@ -312,7 +313,7 @@ def _fmt(r: dict[str, Any]) -> str:
 
 def main(argv: list[str] | None = None) -> dict[str, Any]:
   p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-  p.add_argument("--out", default="gpu_bench.json")
+  p.add_argument("--out", default="runs/gpu_bench.json")
   p.add_argument("--quick", action="store_true")
   p.add_argument("--tiny", action="store_true", help="the test suite's variant")
   p.add_argument("--budget-s", type=float, default=None, help="default 480 (quick 240)")
@@ -331,6 +332,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     GROUPS[g["group"]](g)
     return {}
   t0 = time.time()
+  os.makedirs(os.path.dirname(os.path.abspath(a.out)), exist_ok=True)
   budget = a.budget_s or (240.0 if a.quick or a.tiny else 480.0)
   env = dict(os.environ, PYTHONPATH=os.pathsep.join([ROOT, os.environ.get("PYTHONPATH", "")]))
   env.setdefault("SGAWP_PHYSICS", "mjx")
@@ -368,13 +370,15 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     left = budget - (time.time() - t0)
     rest = sum(x["share"] for x in groups[1 + i:]) or 1.0
     # A fair share of what is left; unspent time flows to the later groups.
-    g["budget_s"] = max(5.0, left * g["share"] / rest)
+    share_s = left * g["share"] / rest
+    g["budget_s"] = max(5.0, share_s - 20)  # the worker's own; 20 s for its start-up
     name = {k: g[k] for k in ("group", "env", "algo", "variant") if k in g}
     if left < 10:
       res["groups"].append({**name, "skipped": "total budget spent"})
       print(f"skipped (budget): {name}", flush=True)
       continue
-    err = _run_worker(g, g["budget_s"] + 30, env, on_result)  # +30: startup and import
+    # Killed at its share (past it only when the share is tiny): the total stays in budget.
+    err = _run_worker(g, min(max(share_s, g["budget_s"] + 10), left), env, on_result)
     res["groups"].append({**name, "budget_s": round(g["budget_s"], 1), "error": err})
     if err:
       print(f"{name}: {err}", flush=True)
