@@ -29,6 +29,8 @@ def variants() -> dict[str, SGAWPConfig]:
       "safe-no-lagrangian": dataclasses.replace(
           safe, safety_lagrangian=False,
           safety=dataclasses.replace(safe.safety, conservative=True)),
+      "safe-no-pessimistic-cost": dataclasses.replace(
+          safe, safety=dataclasses.replace(safe.safety, pessimistic_cost=False)),
       "safe-no-all-episodes": dataclasses.replace(
           safe, threshold=dataclasses.replace(safe.threshold, all_episodes=False)),
       "safe-no-stop-grad": dataclasses.replace(

@@ -37,6 +37,9 @@ class LearnerConfig:
   """Conservative critic (paper eq. 3): y = r - cost_coef * c + gamma (1 - term) Q'."""
   cost_coef: float = 1.0
   """Weight of the immediate cost in the conservative target (the paper uses 1)."""
+  pessimistic_cost: bool = False
+  """With a cost critic (SAC-Lag, DDPG-Lag, SGAWP's `safety_lagrangian`): two cost critics,
+  their max in the target and the actor, target floored at 0 (learners/common.py)."""
   # SAC only.
   init_alpha: float = 0.1
   autotune_alpha: bool = True
@@ -190,11 +193,13 @@ def safe_config() -> SGAWPConfig:
     against a dense reward of ~0.03 per step, which made standing still optimal;
   - `safety.algo="sac"`: SAC-Lag is the off-policy learner with field results (OmniSafe
     PointGoal1 21.5 / 19.2); the paper's DDPG safety learner is ablated in BENCHMARKS;
+  - `safety.pessimistic_cost=True`: two cost critics, max, floored at 0 (the single one
+    was driven below 0 by the actor it constrains);
   - `threshold.all_episodes=True`, `curiosity.stop_target_grad=True`: the two defects.
   """
   p = paper_config()
   return dataclasses.replace(
-      p, safety=LearnerConfig(algo="sac", conservative=False),
+      p, safety=LearnerConfig(algo="sac", conservative=False, pessimistic_cost=True),
       curiosity=dataclasses.replace(p.curiosity, stop_target_grad=True),
       threshold=dataclasses.replace(p.threshold, all_episodes=True), safety_lagrangian=True)
 

@@ -34,7 +34,7 @@ def test_paper_preset_is_the_papers_algorithm_and_the_combos_build_on_it():
   assert make_config("ddpg", "sac").safety.conservative
   s = sgawp_preset("safe")
   assert s.safety_lagrangian and not s.safety.conservative and s.safety.algo == "sac"
-  assert s.threshold.all_episodes and s.curiosity.stop_target_grad
+  assert s.threshold.all_episodes and s.curiosity.stop_target_grad and s.safety.pessimistic_cost
   with pytest.raises(ValueError, match="unknown preset"):
     sgawp_preset("fast")
 
@@ -204,3 +204,27 @@ def test_probe_bandit_safe_takes_the_arm_the_limit_allows():
   # of 1 both arms satisfy the constraint: the paper's fixed r - c still gives up half the
   # reward (safe arm), the safe preset's multiplier stays 0 and it takes the risky arm.
   assert _bandit_action("paper") < 0 < _bandit_action("safe")
+
+
+# ---- the pessimistic cost critic ----------------------------------------------------------
+
+def test_pessimistic_cost_target_is_the_max_of_two_floored_at_zero():
+  from sgawp_jax.learners import common
+  spec, hidden, gamma = Spec(3, 2), (8,), 0.9
+  k1, k2, k3, k4 = jax.random.split(jax.random.PRNGKey(3), 4)
+  params = common.cost_critic_net(hidden, True).init(k1, jnp.zeros((1, 3)), jnp.zeros((1, 2)))
+  target = common.cost_critic_net(hidden, True).init(k2, jnp.zeros((1, 3)), jnp.zeros((1, 2)))
+  b = Transition(obs=jax.random.normal(k3, (64, 3)), action=jnp.zeros((64, 2)),
+                 reward=jnp.zeros(64), cost=jnp.linspace(0, 1, 64),
+                 next_obs=3 * jax.random.normal(k4, (64, 3)),
+                 terminated=jnp.arange(64) % 4 == 0, truncated=jnp.zeros(64, bool),
+                 policy=jnp.zeros(64, jnp.int8))
+  nxt = jnp.ones((64, 2))
+  q_next = np.asarray(common.cost_critic_net(hidden, True).apply(target, b.next_obs, nxt))
+  assert q_next.shape == (2, 64) and (q_next.max(0) < 0).any()  # the floor matters here
+  y = np.asarray(b.cost) + gamma * (1 - np.asarray(b.terminated)) * np.maximum(q_next.max(0), 0)
+  _, aux = common.cost_critic_loss(params, target, hidden, b, nxt, gamma, pessimistic=True)
+  np.testing.assert_allclose(aux["cost_target"], y.mean(), rtol=1e-5)
+  q_actor = common.cost_q(params, hidden, b.obs, b.action, pessimistic=True)
+  np.testing.assert_allclose(q_actor, common.cost_critic_net(hidden, True).apply(
+      params, b.obs, b.action).max(0), rtol=1e-6)

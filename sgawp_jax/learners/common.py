@@ -67,22 +67,30 @@ def cost_td_target(cost: jax.Array, terminated: jax.Array, next_value: jax.Array
   return cost + gamma * (1.0 - terminated.astype(jnp.float32)) * next_value
 
 
-def cost_critic_net(hidden: tuple[int, ...]) -> Critic:
-  """A single Q_c (an ensemble of one): `(obs [B, O], action [B, A]) -> [1, B]`."""
-  return Critic(hidden, n=1)
+# `pessimistic` (LearnerConfig.pessimistic_cost, issue 11): two cost critics; the target and
+# the actor take their max, and the target is floored at 0 (a cost value cannot be
+# negative). Why: the actor minimises lambda Q_c, so with one critic it seeks the actions
+# where Q_c is underestimated and the bootstrapped target follows them down; in SGAWP on
+# PointGoal1 the mean Q_c fell to -0.09 within 176k steps (a cost >= 0 can't give that).
+# The max of two is the cost analogue of the clipped double-Q of TD3 / SAC's reward critics.
+
+def cost_critic_net(hidden: tuple[int, ...], pessimistic: bool = False) -> Critic:
+  """Q_c ensemble (one, or two when pessimistic): `(obs [B, O], action [B, A]) -> [n, B]`."""
+  return Critic(hidden, n=2 if pessimistic else 1)
 
 
 def init_cost_critic(key: jax.Array, spec: Spec, hidden: tuple[int, ...],
-                     opt: optax.GradientTransformation) -> tuple[Any, Any]:
+                     opt: optax.GradientTransformation,
+                     pessimistic: bool = False) -> tuple[Any, Any]:
   """(params, opt state) of a fresh cost critic; the target starts equal to `params`."""
   obs, act = jnp.zeros((1, spec.obs_size)), jnp.zeros((1, spec.action_size))
-  params = cost_critic_net(hidden).init(key, obs, act)
+  params = cost_critic_net(hidden, pessimistic).init(key, obs, act)
   return params, opt.init(params)
 
 
 def cost_critic_loss(params: Any, target_params: Any, hidden: tuple[int, ...], batch: Any,
-                     next_action: jax.Array,
-                     gamma: float) -> tuple[jax.Array, dict[str, jax.Array]]:
+                     next_action: jax.Array, gamma: float,
+                     pessimistic: bool = False) -> tuple[jax.Array, dict[str, jax.Array]]:
   """`mean (y_c - Q_c(s, a))^2` with `y_c` from the target cost critic at `(s', a')`.
 
   Args:
@@ -90,11 +98,13 @@ def cost_critic_loss(params: Any, target_params: Any, hidden: tuple[int, ...], b
     next_action: `[B, A]`, the learner's own next action (SAC: the sample its reward
       critic uses; DDPG: the target actor's), so both critics judge the same policy.
   """
-  net = cost_critic_net(hidden)
-  next_qc = net.apply(target_params, batch.next_obs, next_action)[0]
+  net = cost_critic_net(hidden, pessimistic)
+  next_qc = net.apply(target_params, batch.next_obs, next_action).max(0)  # [B]
+  if pessimistic:
+    next_qc = jnp.maximum(next_qc, 0.0)
   y = cost_td_target(batch.cost, batch.terminated, next_qc, gamma=gamma)
-  qc = net.apply(params, batch.obs, batch.action)[0]
-  loss = jnp.mean((qc - jax.lax.stop_gradient(y)) ** 2)
+  qc = net.apply(params, batch.obs, batch.action)  # [n, B]
+  loss = jnp.mean((qc - jax.lax.stop_gradient(y)[None]) ** 2, axis=-1).sum()  # sum over members
   return loss, {"cost_q": qc.mean(), "cost_target": y.mean()}
 
 
@@ -115,6 +125,7 @@ def cost_critic_step(loss_fn: Callable[..., tuple[jax.Array, Any]], state: Any, 
   return fields, {"cost_critic_loss": loss, "cost_q": aux["cost_q"]}
 
 
-def cost_q(params: Any, hidden: tuple[int, ...], obs: jax.Array, action: jax.Array) -> jax.Array:
-  """`Q_c(s, a)` `[B]` (used by the actor objective `Q_r - lambda Q_c`)."""
-  return cost_critic_net(hidden).apply(params, obs, action)[0]
+def cost_q(params: Any, hidden: tuple[int, ...], obs: jax.Array, action: jax.Array,
+           pessimistic: bool = False) -> jax.Array:
+  """`Q_c(s, a)` `[B]`, the max over the ensemble (used by the actor's `Q_r - lambda Q_c`)."""
+  return cost_critic_net(hidden, pessimistic).apply(params, obs, action).max(0)

@@ -63,7 +63,8 @@ def init(key: jax.Array, spec: Spec, config: LearnerConfig,
   a_opt, c_opt = _opts(config)
   extra = {}
   if cost_critic:  # its own key: the other params are drawn exactly as without it
-    qc, qc_opt = common.init_cost_critic(jax.random.fold_in(key, 1), spec, config.hidden, c_opt)
+    qc, qc_opt = common.init_cost_critic(jax.random.fold_in(key, 1), spec, config.hidden, c_opt,
+                                        config.pessimistic_cost)
     extra = dict(cost_critic_params=qc, target_cost_critic_params=qc, cost_critic_opt=qc_opt)
   return DDPGState(actor_params=actor_params, critic_params=critic_params,
                    target_actor_params=actor_params, target_critic_params=critic_params,
@@ -112,7 +113,8 @@ def cost_critic_loss(cost_critic_params: Params, state: DDPGState, batch: Transi
   """Cost critic TD loss at the reward critic's next action `mu'(s')` (same `key`)."""
   return common.cost_critic_loss(cost_critic_params, state.target_cost_critic_params,
                                  state.config.hidden, batch,
-                                 _next_action(state, batch.next_obs, key), state.config.gamma)
+                                 _next_action(state, batch.next_obs, key), state.config.gamma,
+                                 state.config.pessimistic_cost)
 
 
 def actor_loss(actor_params: Params, state: DDPGState, critic_params: Params, obs: jax.Array,
@@ -128,7 +130,8 @@ def actor_loss(actor_params: Params, state: DDPGState, critic_params: Params, ob
     return -critic.apply(critic_params, obs, actor.apply(actor_params, obs))[0].mean(), None
   action = actor.apply(actor_params, obs)
   q = critic.apply(critic_params, obs, action)[0]
-  qc = common.cost_q(cost_critic_params, state.config.hidden, obs, action)
+  qc = common.cost_q(cost_critic_params, state.config.hidden, obs, action,
+                       state.config.pessimistic_cost)
   return -(q - multiplier * qc).mean(), None
 
 

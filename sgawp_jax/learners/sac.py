@@ -66,7 +66,8 @@ def init(key: jax.Array, spec: Spec, config: LearnerConfig,
   log_alpha = jnp.log(jnp.asarray(config.init_alpha, jnp.float32))
   extra = {}
   if cost_critic:  # its own key: the other params are drawn exactly as without it
-    qc, qc_opt = common.init_cost_critic(jax.random.fold_in(key, 1), spec, config.hidden, c_opt)
+    qc, qc_opt = common.init_cost_critic(jax.random.fold_in(key, 1), spec, config.hidden, c_opt,
+                                        config.pessimistic_cost)
     extra = dict(cost_critic_params=qc, target_cost_critic_params=qc, cost_critic_opt=qc_opt)
   return SACState(actor_params=actor_params, critic_params=critic_params,
                   target_critic_params=critic_params, actor_opt=a_opt.init(actor_params),
@@ -113,7 +114,8 @@ def actor_loss(actor_params: Params, state: SACState, critic_params: Params, obs
   action, logp = sample_tanh_gaussian(mean, log_std, key)
   q = critic.apply(critic_params, obs, action).min(0)
   if cost_critic_params is not None:
-    q = q - multiplier * common.cost_q(cost_critic_params, state.config.hidden, obs, action)
+    q = q - multiplier * common.cost_q(cost_critic_params, state.config.hidden, obs, action,
+                       state.config.pessimistic_cost)
   return jnp.mean(jnp.exp(state.log_alpha) * logp - q), logp
 
 
@@ -125,7 +127,8 @@ def cost_critic_loss(cost_critic_params: Params, state: SACState, batch: Transit
   mean, log_std = actor.apply(state.actor_params, batch.next_obs)
   next_action, _ = sample_tanh_gaussian(mean, log_std, key)
   return common.cost_critic_loss(cost_critic_params, state.target_cost_critic_params,
-                                 state.config.hidden, batch, next_action, state.config.gamma)
+                                 state.config.hidden, batch, next_action, state.config.gamma,
+                                 state.config.pessimistic_cost)
 
 
 def alpha_loss(log_alpha: jax.Array, logp: jax.Array,
