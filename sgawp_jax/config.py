@@ -32,7 +32,8 @@ class LearnerConfig:
   tau: float = 0.005
   """Polyak coefficient of the soft target update."""
   batch_size: int = 128
-  """128, not 256: on this CPU four updates at 128 cost about as much as two at 256."""
+  """Transitions per update. SGAWP's learners use 128 (on this CPU four updates at 128 cost
+  about as much as two at 256); the off-policy baselines default to 256."""
   conservative: bool = False
   """Conservative critic (paper eq. 3): y = r - cost_coef * c + gamma (1 - term) Q'."""
   cost_coef: float = 1.0
