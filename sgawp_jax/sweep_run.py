@@ -99,6 +99,20 @@ def find_reusable(cell: sw.Cell, out: str) -> str | None:
   return None
 
 
+def _code_version() -> str:
+  """`git describe`-like id of the code a cell ran (`<commit>` or `<commit>+dirty`): the
+  configs' defaults move with the code, so results are compared per version."""
+  root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+  try:
+    head = subprocess.run(["git", "-C", root, "rev-parse", "--short", "HEAD"],
+                          capture_output=True, text=True, timeout=10).stdout.strip()
+    dirty = subprocess.run(["git", "-C", root, "status", "--porcelain", "--untracked-files=no"],
+                           capture_output=True, text=True, timeout=10).stdout.strip()
+  except (OSError, subprocess.SubprocessError):
+    return "unknown"
+  return (head or "unknown") + ("+dirty" if dirty else "")
+
+
 def run_cell(cell: sw.Cell, d: str, final_episodes: int, *, progress: bool = False,
              reuse_from: str | None = None, stall_s: float = 0.0) -> dict[str, Any]:
   """Trains (or resumes) one cell, then its per-episode final evaluation; returns the
@@ -110,6 +124,7 @@ def run_cell(cell: sw.Cell, d: str, final_episodes: int, *, progress: bool = Fal
   base = dict(cell=cell.key, env=cell.env, label=cell.algo.label, algo=cell.algo.name,
               seeds=cell.run.seeds, total_steps=cell.run.total_steps,
               host=socket.gethostname(), started=time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+              code=_code_version(),
               previous_wall_s=prev.get("wall_s", 0.0) + prev.get("previous_wall_s", 0.0)
               if prev.get("status") != "done" else 0.0)
   _write_status(d, status="running", **base)
@@ -167,7 +182,7 @@ def write_manifest(out: str, sweep: sw.Sweep, all_cells: list[sw.Cell]) -> dict[
     rows.append({"cell": c.key, "env": c.env, "label": c.algo.label, "algo": c.algo.name,
                  "index": c.index, "seeds": c.run.seeds, "total_steps": c.run.total_steps,
                  **{k: st.get(k) for k in ("status", "wall_s", "previous_wall_s", "error",
-                                           "host", "finished")}})
+                                           "host", "finished", "code")}})
   man = {"sweep": sweep.name, "file": sweep.path, "description": sweep.description,
          "cost_limit": sweep.cost_limit, "cells": rows}
   os.makedirs(out, exist_ok=True)

@@ -13,9 +13,9 @@ cell() {  # file env label; a done cell is skipped before queueing for the lock
   flock /tmp/sgawp-heavy.lock $S sweep "experiments/$1.toml" --envs "$2" --algos "$3" \
     --stall-timeout 900
 }
-for env in PointGoal2 PointButton2 PointPush2; do
-  for a in sgawp-DDPG-SPDDPG ppo ppo-lag; do cell main $env $a; done
-done
+# PPO and PPO-Lag hang with 3 vmapped seeds on this tree (see experiments/results/
+# README.md), so the on-policy cells come last.
+for env in PointButton2 PointPush2; do cell main $env sgawp-DDPG-SPDDPG; done
 cell main PointGoal2 sac
 cell ablation_exploration PointPush2 sgawp-DDPG-SPDDPG
 cell ablation_exploration PointPush2 sgawp-DDPG-SPDDPG-nocuriosity
@@ -25,4 +25,7 @@ for env in PointGoal2 PointButton2 PointPush2; do
   for a in sgawp-DDPG-SPDDPG sgawp-SAC-SPDDPG sgawp-DDPG-SPSAC sgawp-SAC-SPSAC; do
     cell ablation_combinations $env $a
   done
+done
+for env in PointGoal2 PointButton2 PointPush2; do
+  for a in ppo ppo-lag; do cell main $env $a; done
 done
