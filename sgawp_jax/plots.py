@@ -85,8 +85,6 @@ def episodes(run_dir: str, kind: str) -> np.ndarray:
 
 
 def _figure(runs: dict[str, dict[str, str]], title: str):
-  import matplotlib  # pylint: disable=g-import-not-at-top
-  matplotlib.use("Agg")
   import matplotlib.pyplot as plt  # pylint: disable=g-import-not-at-top
   rows, cols, pos = grid(list(runs))
   fig, axes = plt.subplots(rows, cols, figsize=(max(4.2 * cols, 7.0), 3.2 * rows),
@@ -181,5 +179,7 @@ def main(argv: Sequence[str]) -> None:
   p.add_argument("sweep_dir")
   p.add_argument("--out", help="output folder (default <sweep_dir>/plots)")
   a = p.parse_args(list(argv))
+  import matplotlib  # pylint: disable=g-import-not-at-top
+  matplotlib.use("Agg")  # files only; a notebook keeps its own backend
   for path in plot_all(a.sweep_dir, a.out):
     print(f"wrote {path}")
