@@ -218,8 +218,10 @@ def test_same_seed_same_results_and_seed_independence():
   c1, r1 = train(alg, [7, 7, 8], 3)
   c2, r2 = train(alg, [7], 3)
   chex.assert_trees_all_equal(jax.tree.map(lambda x: x[0], c1), jax.tree.map(lambda x: x[1], c1))
-  chex.assert_trees_all_equal(jax.tree.map(lambda x: x[:1], c1), c2)
-  chex.assert_trees_all_equal(jax.tree.map(lambda x: x[..., :1], r1), r2)
+  chex.assert_trees_all_equal(train(alg, [7], 3), (c2, r2))  # a rerun: bit for bit
+  # Another seed count is another XLA program: equal up to float rounding (~1e-8).
+  chex.assert_trees_all_close(jax.tree.map(lambda x: x[:1], c1), c2, rtol=1e-5, atol=1e-6)
+  chex.assert_trees_all_close(jax.tree.map(lambda x: x[..., :1], r1), r2, rtol=1e-5, atol=1e-6)
   assert not np.allclose(r1.metrics["value_loss"][:, 0], r1.metrics["value_loss"][:, 2])
   # The normaliser is part of the carry and saw every rollout observation.
   np.testing.assert_array_equal(c1.agent.norm.count, [3 * 8 * 8] * 3)
