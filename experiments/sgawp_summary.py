@@ -99,7 +99,7 @@ def main() -> None:
   ax[1, 0].axhline(25, color="k", ls=":")
   ax[1, 1].axhline(25, color="k", ls=":")
   ax[1, 0].set_xlabel("env steps per seed")
-  ax[1, 1].set_xlabel("wall seconds (3 seeds vmapped, shared 2-core CPU)")
+  ax[1, 1].set_xlabel("wall seconds (seeds vmapped, shared 2-core CPU)")
   ax[0, 0].legend(fontsize=7)
   fig.suptitle("SGAWP safety policy, deterministic eval (20 episodes, mean over seeds)")
   fig.tight_layout()
