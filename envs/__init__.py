@@ -1,4 +1,4 @@
-"""The Safety-Gym navigation suite as pure-functional MJX environments.
+"""The Safety-Gym navigation suite as pure-functional envs (MJX or C-MuJoCo physics).
 
     import envs, jax
     env = envs.make("PointGoal2")          # or "SafetyPointGoal2-v0"
