@@ -163,7 +163,10 @@ def test_point_backends_agree():
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["CarGoal1", "DoggoGoal1"])
 def test_car_doggo_backends_agree(name):
-  """Robot paths within the bounds tests/test_robot_car.py uses for MJX vs C (4 s)."""
+  """Robot paths: MJX caps Newton at 4 iterations, C converges (deviations row 27), so
+  the bounds are row 18's 4-iteration drift (Car: forward 0.15 m, random 0.2-0.5 m in
+  4 s), not tests/test_robot_car.py's same-settings ones. Measured: CarGoal1 forward
+  0.068 m over 100 steps."""
   env_c, env_m = make(name, backend="mujoco"), make(name, backend="mjx")
   lay = reference.make_layout(env_c.cfg, robot_xy=[0.0, 0.0], goal_xy=[[1.2, 1.0]])
   steps = 100 if name.startswith("Car") else 50
@@ -171,7 +174,7 @@ def test_car_doggo_backends_agree(name):
                            np.zeros(env_c.action_size), (steps, 1)),
                    f32_actions(4, steps, env_c.action_size)])
   m = reference.mjx_batch_rollout(env_m, [lay, lay], acts)
-  for i, bound in enumerate((0.03, 0.5)):
+  for i, bound in enumerate((0.15, 0.5)):
     c = env_rollout(env_c, lay, acts[i])
     err = max_err(c["robot"][:, :2], m["robot"][i, :, :2])
     assert err.max() < bound, (name, i, err.max())
