@@ -45,12 +45,22 @@ class PolicyNet(nn.Module):
   def __call__(self, obs: jax.Array) -> tuple[jax.Array, jax.Array]:
     x = obs
     for h in self.hidden:
-      x = jnp.tanh(nn.Dense(h, kernel_init=nn.initializers.orthogonal(jnp.sqrt(2.0)))(x))
+      x = jnp.tanh(nn.Dense(h, kernel_init=_init(2.0 ** 0.5))(x))
     # A small last layer: the initial policy is close to N(0, std) whatever the obs.
-    mean = nn.Dense(self.action_size, kernel_init=nn.initializers.orthogonal(0.01))(x)
+    mean = nn.Dense(self.action_size, kernel_init=_init(0.01))(x)
     log_std = self.param("log_std", nn.initializers.constant(self.init_log_std),
                          (self.action_size,))
     return mean, log_std
+
+
+def _init(gain: float) -> nn.initializers.Initializer:
+  """Variance-scaled uniform init with the variance of an orthogonal init of this gain.
+
+  Not `nn.initializers.orthogonal`: its QR decomposition (a LAPACK call) inside the jitted,
+  seed-vmapped `init` left XLA:CPU waiting forever here with 3 seeds (every thread idle,
+  no CPU used); the variance-matched init has no decomposition.
+  """
+  return nn.initializers.variance_scaling(gain * gain, "fan_avg", "uniform")
 
 
 class ValueNet(nn.Module):
@@ -62,8 +72,8 @@ class ValueNet(nn.Module):
   def __call__(self, obs: jax.Array) -> jax.Array:
     x = obs
     for h in self.hidden:
-      x = jnp.tanh(nn.Dense(h, kernel_init=nn.initializers.orthogonal(jnp.sqrt(2.0)))(x))
-    return nn.Dense(1, kernel_init=nn.initializers.orthogonal(1.0))(x)[..., 0]
+      x = jnp.tanh(nn.Dense(h, kernel_init=_init(2.0 ** 0.5))(x))
+    return nn.Dense(1, kernel_init=_init(1.0))(x)[..., 0]
 
 
 def gaussian_logp(x: jax.Array, mean: jax.Array, log_std: jax.Array) -> jax.Array:
