@@ -182,10 +182,11 @@ def test_rollout_keeps_final_obs_at_truncation():
   np.testing.assert_allclose(cost, roll.cost.sum())
 
 
-# slow: since ~15:20 UTC on 2026-12-15 this program (PointMass, 2 seeds, jitted init + 25
-# iterations) stalls here with every XLA thread in a futex wait and no CPU used (also the
-# loop on fake:PointMass and the 3-seed PointGoal2 bench); it passed earlier the same day.
-# Off the default run until that is understood, so it cannot block the suite.
+# slow (~30 s per algorithm). The stall that first put it here (XLA:CPU idle forever in the
+# jitted init) came from the orthogonal init's QR and is gone (Gram-Schmidt init). With
+# that init, on 2026-12-15: plain PPO gains reward (e.g. 0.1 -> 31.7 and 5.2), but seed
+# 0's Lagrangian cost (28.3) is not yet below half the plain one (39.3) after 25
+# iterations, so this check fails as written and needs a longer or easier probe.
 @pytest.mark.slow
 @pytest.mark.parametrize("cls,cfg_cls", [(PPO, PPOConfig), (TRPO, TRPOConfig)])
 def test_probe_reward_up_and_lagrangian_cost_down(cls, cfg_cls):

@@ -54,13 +54,31 @@ class PolicyNet(nn.Module):
 
 
 def _init(gain: float) -> nn.initializers.Initializer:
-  """Variance-scaled uniform init with the variance of an orthogonal init of this gain.
+  """Orthogonal init of a Dense kernel `[in, out]` times `gain`, by Gram-Schmidt in plain
+  jnp ops.
 
   Not `nn.initializers.orthogonal`: its QR decomposition (a LAPACK call) inside the jitted,
   seed-vmapped `init` left XLA:CPU waiting forever here with 3 seeds (every thread idle,
-  no CPU used); the variance-matched init has no decomposition.
+  no CPU used). Gram-Schmidt on a Gaussian matrix gives the same distribution of
+  orthonormal columns (up to signs, which are random either way).
   """
-  return nn.initializers.variance_scaling(gain * gain, "fan_avg", "uniform")
+
+  def init(key: jax.Array, shape: Sequence[int], dtype=jnp.float32) -> jax.Array:
+    rows, cols = shape
+    big, small = max(rows, cols), min(rows, cols)
+    a = jax.random.normal(key, (big, small), jnp.float32)
+    idx = jnp.arange(small)
+
+    def column(j, q):
+      v = q[:, j]
+      for _ in range(2):  # twice: "twice is enough" for float32 orthogonality
+        v = v - q @ ((q.T @ v) * (idx < j))
+      return q.at[:, j].set(v / jnp.linalg.norm(v))
+
+    q = jax.lax.fori_loop(0, small, column, a)
+    return (gain * (q if rows >= cols else q.T)).astype(dtype)
+
+  return init
 
 
 class ValueNet(nn.Module):
