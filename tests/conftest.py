@@ -23,10 +23,13 @@ import dataclasses
 import os
 from typing import Any, Callable
 
-# One persistent XLA cache for the whole suite (both xdist workers and the subprocesses
-# tests start): a program compiled by one test or worker is loaded, not compiled, by the
-# next. It lives in the checkout (gitignored), so a fresh clone starts cold.
-_XLA_CACHE = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", ".pytest_cache", "xla")
+# A persistent XLA cache per xdist worker (and the subprocesses its tests start): a
+# program compiled by one test is loaded, not compiled, by the next test of that worker.
+# One directory per worker, because two workers writing the same entry at once aborted a
+# worker in jax's cache write. It lives in the checkout (gitignored): a fresh clone starts
+# cold.
+_XLA_CACHE = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", ".pytest_cache",
+                          "xla", os.environ.get("PYTEST_XDIST_WORKER", "main"))
 os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.path.normpath(_XLA_CACHE))
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "1")
 os.environ.setdefault("SGAWP_COMPILE_CACHE", os.environ["JAX_COMPILATION_CACHE_DIR"])
