@@ -254,12 +254,16 @@ def train(run: RunConfig, algo: str = "sgawp", config: Any = None, *, env: Any =
 
   if state is None:
     init_c, dt_i = trainer.compiled("init")
-    state = init_c()
-    warm_c, dt_w = trainer.compiled("warmup", state)
-    t = time.time()
-    state = jax.block_until_ready(warm_c(state))
-    timing.compile_s += dt_i + dt_w
-    timing.warmup_s += time.time() - t
+    # The init's output is complete before the warm-up takes it as a donated input, so
+    # the two are timed apart; an algorithm without warm-up gets no warm-up program.
+    state = jax.block_until_ready(init_c())
+    timing.compile_s += dt_i
+    if alg.warmup_iters > 0:
+      warm_c, dt_w = trainer.compiled("warmup", state)
+      t = time.time()
+      state = jax.block_until_ready(warm_c(state))
+      timing.compile_s += dt_w
+      timing.warmup_s += time.time() - t
   chunk_c, dt = trainer.compiled("chunk", state, jnp.int32(1))
   timing.compile_s += dt
   eval_c = None
