@@ -58,13 +58,13 @@ def final_eval(alg: Any, carry: Any, keys: jax.Array, episodes: int) -> dict[str
   return jax.device_get(fn(carry, keys))
 
 
-def load_run(run_dir: str, step: int | None = None, *, episode_len: int | None = None,
-             env: Any = None) -> tuple[Any, Any, dict[str, Any]]:
-  """Rebuilds a run directory's algorithm and restores a checkpoint (the last by default).
+def load_trainer(run_dir: str, step: int | None = None, *, episode_len: int | None = None,
+                 env: Any = None, eval_episodes: int = 1) -> tuple[Any, Any, dict[str, Any]]:
+  """Rebuilds a run directory's `Trainer` and restores a checkpoint (the last by default).
 
-  Returns `(alg, TrainState, meta)`; `meta` is config.json plus `"step"`. `env` replaces
-  the env the config names (same observation and action sizes), e.g. an MJX env for
-  rendering.
+  Returns `(trainer, TrainState, meta)`; `meta` is config.json plus `"step"`. `env`
+  replaces the env the config names (same observation and action sizes), e.g. an MJX env
+  for rendering; `eval_episodes` sizes the trainer's evaluation.
   """
   from sgawp_jax import algos  # pylint: disable=g-import-not-at-top
   from sgawp_jax.checkpoint import Checkpointer  # pylint: disable=g-import-not-at-top
@@ -76,12 +76,12 @@ def load_run(run_dir: str, step: int | None = None, *, episode_len: int | None =
   with open(path) as f:
     meta = json.load(f)
   spec = algos.get(meta["algo"])
-  run = from_dict(RunConfig, meta["run"])
+  run = dataclasses.replace(from_dict(RunConfig, meta["run"]), eval_episodes=eval_episodes)
   if episode_len is not None:
     run = dataclasses.replace(run, episode_length=episode_len)
   cfg = from_dict(spec.config_type, meta["config"])
   env = env if env is not None else make_env(run.env, run.episode_length)
-  alg = spec.build(env, cfg, episode_length=run.episode_length, eval_episodes=1)
+  alg = spec.build(env, cfg, episode_length=run.episode_length, eval_episodes=eval_episodes)
   trainer = Trainer(alg, run)
   ckpt = Checkpointer(os.path.join(run_dir, "checkpoints"), run.max_to_keep, meta)
   try:
@@ -90,4 +90,11 @@ def load_run(run_dir: str, step: int | None = None, *, episode_len: int | None =
     raise ValueError(str(e)) from e
   finally:
     ckpt.close()
-  return alg, state, {**meta, "step": step}
+  return trainer, state, {**meta, "step": step}
+
+
+def load_run(run_dir: str, step: int | None = None, *, episode_len: int | None = None,
+             env: Any = None) -> tuple[Any, Any, dict[str, Any]]:
+  """`load_trainer` returning `(alg, TrainState, meta)`."""
+  trainer, state, meta = load_trainer(run_dir, step, episode_len=episode_len, env=env)
+  return trainer.alg, state, meta

@@ -175,28 +175,11 @@ class EvalArgs:
 def evaluate_run(run_dir: str, episodes: int = 50, step: int | None = None) -> dict[str, Any]:
   """Evaluates a run's checkpoint; writes and returns `eval_<step>.json` (per seed and mean)."""
   import jax  # pylint: disable=g-import-not-at-top
-  from sgawp_jax.checkpoint import Checkpointer  # pylint: disable=g-import-not-at-top
-  from sgawp_jax.config import from_dict  # pylint: disable=g-import-not-at-top
-  from sgawp_jax.loop import Trainer, make_env  # pylint: disable=g-import-not-at-top
+  from sgawp_jax.policies import load_trainer  # pylint: disable=g-import-not-at-top
   if episodes <= 0:
     raise ValueError(f"episodes must be positive, got {episodes}")
-  path = os.path.join(run_dir, "config.json")
-  if not os.path.exists(path):
-    raise ValueError(f"{run_dir} is not a run directory (no config.json)")
-  meta = json.load(open(path))
-  spec = algos.get(meta["algo"])
-  run = dataclasses.replace(from_dict(RunConfig, meta["run"]), eval_episodes=episodes)
-  cfg = from_dict(spec.config_type, meta["config"])
-  env = make_env(run.env, run.episode_length)
-  trainer = Trainer(spec.build(env, cfg, episode_length=run.episode_length,
-                               eval_episodes=episodes), run)
-  ckpt = Checkpointer(os.path.join(run_dir, "checkpoints"), run.max_to_keep, meta)
-  try:
-    state, step = ckpt.restore(trainer.abstract_state(), step)
-  except FileNotFoundError as e:
-    raise ValueError(str(e)) from e
-  finally:
-    ckpt.close()
+  trainer, state, meta = load_trainer(run_dir, step, eval_episodes=episodes)
+  step, run = meta["step"], trainer.run
   ev = jax.device_get(trainer.evaluate(state, trainer.eval_keys(step + 1)))
   per_seed = [{"seed": s, **{k: float(v[i]) for k, v in ev.items()}}
               for i, s in enumerate(trainer.seeds)]
