@@ -118,12 +118,15 @@ class FreshAutoResetWrapper(brax_base.Wrapper):
   def reset(self, rng: jax.Array) -> brax_base.State:
     state = self.env.reset(rng)
     state.info["reset_key"] = jax.vmap(lambda k: jax.random.fold_in(k, 1))(rng)
+    # brax's PPO with bootstrap_on_timeout reads `time_out`: the time-limit flag.
+    state.info["time_out"] = state.info["truncation"]
     return state
 
   def step(self, state: brax_base.State, action: jax.Array) -> brax_base.State:
     if "steps" in state.info:
       state.info.update(steps=jnp.where(state.done, 0, state.info["steps"]))
     state = self.env.step(state.replace(done=jnp.zeros_like(state.done)), action)
+    state.info["time_out"] = state.info["truncation"]
 
     def fresh(s: brax_base.State) -> brax_base.State:
       keys = jax.vmap(lambda k: jax.random.split(k))(s.info["reset_key"])  # [N, 2, 2]
