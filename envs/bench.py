@@ -1,8 +1,9 @@
 """Random-policy rollouts and env-throughput benchmarks, on every CPU core.
 
 The C-MuJoCo backend (`envs/cpu_physics.py`) uses every core from one process (its
-thread pool); what follows is for the MJX backend. XLA:CPU runs one vmapped MJX program on about one core, and `shard_map` over forced
-host devices deadlocked on the MJX step (`../shared/facts.md`). What works is one
+thread pool); what follows is for the MJX backend. XLA:CPU runs one vmapped MJX program
+on about one core (measured on this machine kind, 2026-12-13), and `shard_map` over forced
+host devices does not use the cores either (docs/devices.md). What works is one
 process per core: `run_on_cores` starts one worker per core with `ceil(num_envs / P)`
 envs each. Worker 0 compiles first, using every core, and fills the persistent XLA
 cache; the others then load the same executable from it instead of compiling again.

@@ -1,7 +1,7 @@
 """The MJX scene of one task: robot, object slots, explicit contact pairs.
 
 MJX on CPU pays for every degree of freedom and every candidate contact on every
-substep (`../shared/facts.md`), so the scene holds only what the physics needs:
+substep (measured on this machine kind, 2026-12-13: BENCHMARKS.md), so the scene holds only what the physics needs:
 
 - Hazards and the goal never collide: they are plain positions in the env state, and
   their costs, rewards and lidar are computed in JAX.

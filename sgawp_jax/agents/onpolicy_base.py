@@ -176,7 +176,8 @@ class OnPolicy:
 
   def policy_update(self, params: Any, opt_state: Any, batch: PolicyBatch,
                     key: jax.Array) -> tuple[Any, Any, dict[str, jax.Array]]:
-    raise NotImplementedError
+    """The policy step of one update (one seed); each subclass (PPO, TRPO) defines it."""
+    raise NotImplementedError(f"{type(self).__name__} must define policy_update")
 
   # ---- init ---------------------------------------------------------------------------------
   def _init_agent(self, key: jax.Array) -> AgentState:
