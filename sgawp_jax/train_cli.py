@@ -213,6 +213,7 @@ class BenchArgs:
   trained for `warm_steps` (so they move and meet objects), then `chunks` chunks are timed."""
 
   algo: AlgoName = "sgawp"  # type: ignore[valid-type]
+  """Algorithm to time, with its default config."""
   env: str = "PointGoal2"
   seeds: tuple[int, ...] = (1, 3)
   """Seed counts to measure (vmapped in one program)."""
@@ -252,15 +253,24 @@ def bench_train_main(argv: Sequence[str]) -> None:
     jax.block_until_ready(state)
     warm_s = time.time() - t
     t = time.time()
+    rows = []
     for _ in range(a.chunks):
       state, row = chunk(state, jnp.int32(per))
-    jax.block_until_ready(row)
+      rows.append(row)
+    jax.block_until_ready(rows)
     dt = time.time() - t
     steps = a.chunks * per * tr.spi
     base = base or dt
-    ep = [float(x) for x in row["episode_cost"] if math.isfinite(float(x))]
+    # The latest timed chunk in which some seed finished an episode (with few envs and
+    # 1000-step episodes a chunk can end none).
+    ep = []
+    for row in reversed(rows):
+      ep = [float(x) for x in row["episode_cost"] if math.isfinite(float(x))]
+      if ep:
+        break
+    ep_text = f"{sum(ep) / len(ep):.1f}" if ep else "- (no episode ended in the timed chunks)"
     print(f"{tr.alg.name} seeds={s}: {steps * s / dt:,.0f} env-steps/s total "
           f"({steps / dt:,.0f} per seed), {dt / base:.2f}x the time of {a.seeds[0]} seed(s); "
           f"timed after {a.warm_steps} trained steps per seed (compile "
           f"{c_i + c_w + c_c:.1f} s, warm-up training {warm_s:.1f} s); last training "
-          f"episode cost {sum(ep) / len(ep) if ep else float('nan'):.1f}", flush=True)
+          f"episode cost {ep_text}", flush=True)

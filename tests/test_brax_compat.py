@@ -38,7 +38,10 @@ def test_adapter_maps_the_state(envcache):
 def test_ppo_train_runs_on_point_goal0():
   from brax.training.agents.ppo import train as ppo  # pylint: disable=g-import-not-at-top
 
-  env = envs.to_brax(envs.make("PointGoal0"))
+  # The C-MuJoCo backend (the CPU default): brax's training program compiles in seconds
+  # around its host call, where the MJX one takes over a minute here. The MJX env under
+  # brax's wrappers is the slow test below.
+  env = envs.to_brax(envs.make("PointGoal0", backend="mujoco"))
   progress = []
   make_policy, params, metrics = ppo.train(
       env, num_timesteps=80, episode_length=20, num_envs=4, batch_size=4,

@@ -25,6 +25,17 @@ def _split(name: str) -> tuple[str, str]:
   return robot, name[len(robot):]
 
 
+def _default_backend(name: str) -> str:
+  """The backend an env family runs on in the default suite.
+
+  Point runs on MJX (the backend these tests pin). The Car and Doggo run on C MuJoCo,
+  their default on a CPU: their MJX programs take 1-2 min each to compile here, so the
+  MJX Car and Doggo variants of these checks run under `-m slow` (the long rollouts
+  and `test_mjx_car_doggo_shapes_and_traces`).
+  """
+  return "mjx" if _split(name)[0] == "Point" else "mujoco"
+
+
 OBS_SIZE = {n: SENSORS[_split(n)[0]] + 16 * LIDAR_COUNT[_split(n)[1]] for n in ALL}
 # Safety-Gymnasium's order after the 12 sensor dims (spec §7).
 LIDARS = {"Goal0": ["goal"], "Goal1": ["goal", "hazards", "vases"],
@@ -113,7 +124,10 @@ def test_observation_size_and_layout(name, envcache):
 @pytest.mark.envs("PointGoal0", "PointGoal1", "PointButton1", "PointPush1", "PointGoal2",
                   "PointButton0", "PointButton2", "PointPush0", "PointPush2", *ALL[9:])
 def test_step_keeps_shapes_and_dtypes(env_name, envcache):
-  c = envcache.get(env_name)
+  _check_step_shapes(envcache.get(env_name, backend=_default_backend(env_name)))
+
+
+def _check_step_shapes(c):
   s0 = c.reset(KEY)
   s1 = c.step(s0, jnp.linspace(0.3, -0.2, c.env.action_size))
   assert jax.tree.structure(s0) == jax.tree.structure(s1)
@@ -144,8 +158,21 @@ def test_trace_check_has_teeth():
                   "DoggoGoal0")
 def test_reset_and_step_trace_once(env_name, envcache):
   """Every output state feeds back into the same compiled step (no retrace)."""
+  _check_trace_once(envcache.get(env_name, backend=_default_backend(env_name)))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["CarGoal0", "DoggoGoal0"])
+def test_mjx_car_doggo_shapes_and_traces(name, envcache):
+  """The two checks above on the MJX backend for the Car and Doggo (the GPU path)."""
+  c = envcache.get(name)
+  _check_step_shapes(c)
+  _check_trace_once(c)
+
+
+def _check_trace_once(c):
   from conftest import make_layout  # pylint: disable=g-import-not-at-top
-  c = envcache.get(env_name)  # its jitted functions fail on a second trace
+  # `c`'s jitted functions fail on a second trace.
   a = c.reset(KEY)
   b = c.reset(jax.random.PRNGKey(1))
   r = c.reset_to(KEY, make_layout(c.env))
@@ -185,7 +212,7 @@ def _rollout(c, num_envs: int, steps: int, seed: int = 0):
                   "PointButton0", "PointButton2", "PointPush0", "PointPush2",
                   "CarPush1", *[n for n in ALL[9:] if n != "CarPush1"])
 def test_no_nan_over_random_rollouts(env_name, envcache):
-  c = envcache.wrapped(env_name, SHORT_EPISODE)
+  c = envcache.wrapped(env_name, SHORT_EPISODE, backend=_default_backend(env_name))
   # Two auto-resets for the slow robots (their long rollouts run under -m slow).
   n = 6 if c.env.cfg.robot == "Point" else 2
   steps = n * SHORT_EPISODE + 20  # ends mid-episode, so the robots are moving
