@@ -16,7 +16,8 @@ published PointGoal1 figures drawn beside them for reference (PPO-Lag 12.96 / 25
 1e7 steps; SAC-Lag 21.45 / 19.2 after 3e6).
 
 Both write `<out>/<part>/...` run directories, `<out>/<part>.csv` (the curves) and
-`<out>/<part>.png`.
+`<out>/<part>.png`. `plot --csv A.csv B.csv --png OUT.png` redraws one figure from the
+curves of several runs (e.g. PPO-Lag and SAC-Lag run at different times).
 """
 
 from __future__ import annotations
@@ -119,13 +120,31 @@ def _plot(rows: list[dict], path: str, title: str, refs: dict | None = None) -> 
 
 def main() -> None:
   p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-  p.add_argument("part", choices=["brax", "lag"])
+  p.add_argument("part", choices=["brax", "lag", "plot"])
+  p.add_argument("--csv", nargs="+", default=[], help="plot: curve files to draw together")
+  p.add_argument("--png", default="", help="plot: the figure to write")
   p.add_argument("--total-steps", type=int, default=1_000_000)
   p.add_argument("--seeds", type=int, default=3)
   p.add_argument("--brax-seeds", type=int, default=1)
   p.add_argument("--algos", nargs="+", default=["ppo-lag", "sac-lag"])
   p.add_argument("--out", default="runs/check")
   a = p.parse_args()
+  if a.part == "plot":
+    if not a.csv or not a.png:
+      p.error("plot needs --csv FILE [FILE ...] and --png OUT")
+    rows = []
+    for path in a.csv:
+      with open(path, newline="") as f:
+        rows += [{**r, "step": int(r["step"]), "seed": int(r["seed"]),
+                  "eval_reward": float(r["eval_reward"]), "eval_cost": float(r["eval_cost"])}
+                 for r in csv.DictReader(f)]
+    impls = {r["impl"].removeprefix("sgawp-jax ") for r in rows}
+    seeds = len({(r["impl"], r["seed"]) for r in rows}) // max(len(impls), 1)
+    _plot(rows, a.png, f"Lagrangian baselines on PointGoal1, {seeds} seeds, 20 eval episodes each"
+          if impls <= set(OMNISAFE_POINTGOAL1) else "PointGoal1",
+          {k: v for k, v in OMNISAFE_POINTGOAL1.items() if k in impls})
+    print(f"wrote {a.png}")
+    return
   os.makedirs(os.path.join(a.out, a.part), exist_ok=True)
   csv_path = os.path.join(a.out, f"{a.part}.csv")
   rows: list[dict] = []
