@@ -49,8 +49,8 @@ class AlgoSpec:
                                eval_episodes=eval_episodes)
 
 
-def _learner(algo: str) -> Callable[[Any], Any]:
-  return lambda cfg: dataclasses.replace(cfg.learner, algo=algo)
+def _learner(algo: str, **fields: Any) -> Callable[[Any], Any]:
+  return lambda cfg: dataclasses.replace(cfg.learner, algo=algo, **fields)
 
 
 _ON, _OFF = "sgawp_jax.agents", "sgawp_jax.agents.offpolicy"
@@ -66,12 +66,12 @@ ALGOS: dict[str, AlgoSpec] = {s.name: s for s in [
     AlgoSpec("sac", _OFF, "OffPolicy", "OffPolicyConfig",
              {"learner": _learner("sac"), "lagrangian": False}, "SAC"),
     AlgoSpec("sac-lag", _OFF, "OffPolicy", "OffPolicyConfig",
-             {"learner": _learner("sac"), "lagrangian": True},
+             {"learner": _learner("sac", pessimistic_cost=True), "lagrangian": True},
              "SAC with a cost critic and a Lagrange multiplier"),
     AlgoSpec("ddpg", _OFF, "OffPolicy", "OffPolicyConfig",
              {"learner": _learner("ddpg"), "lagrangian": False}, "DDPG"),
     AlgoSpec("ddpg-lag", _OFF, "OffPolicy", "OffPolicyConfig",
-             {"learner": _learner("ddpg"), "lagrangian": True},
+             {"learner": _learner("ddpg", pessimistic_cost=True), "lagrangian": True},
              "DDPG with a cost critic and a Lagrange multiplier"),
 ]}
 

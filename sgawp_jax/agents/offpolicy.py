@@ -61,7 +61,11 @@ class OffPolicyConfig:
   """
 
   learner: LearnerConfig = field(default_factory=default_learner)
-  """The actor-critic learner (`algo` sac|ddpg); `conservative` must stay False."""
+  """The actor-critic learner (`algo` sac|ddpg); `conservative` must stay False. The
+  registry's `sac-lag` and `ddpg-lag` set `pessimistic_cost=True` (two cost critics, their
+  max, target floored at 0): with OmniSafe's single cost critic, SAC-Lag's batch-mean
+  `Q_c` (a discounted sum of costs >= 0) fell to -10 on PointGoal1 within 7e5 steps as the
+  actor minimising `lambda Q_c` exploited it (BENCHMARKS.md)."""
   num_envs: int = 32
   """N: envs stepped per seed and iteration (= env steps per iteration; divides 16,000)."""
   updates_per_iter: int = 2
@@ -99,8 +103,10 @@ class OffPolicyConfig:
 
   @classmethod
   def make(cls, algo: str = "sac", lagrangian: bool = False, **overrides: Any) -> "OffPolicyConfig":
-    """The config of `sac`, `ddpg` (with `lagrangian`: `-lag`) with the 256x256 learner."""
-    return cls(learner=default_learner(algo), lagrangian=lagrangian, **overrides)
+    """The config of `sac`, `ddpg` (with `lagrangian`: `-lag`, and its pessimistic cost
+    critic) with the 256x256 learner."""
+    return cls(learner=default_learner(algo, pessimistic_cost=lagrangian),
+               lagrangian=lagrangian, **overrides)
 
 
 @struct.dataclass
