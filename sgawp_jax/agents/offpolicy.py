@@ -10,7 +10,9 @@ The Lagrangian variants (issue 9) add a cost critic `Q_c` to the learner (its ow
 target `c + gamma (1 - term) Q_c'(s', a')` and target network), make the actor maximise
 `Q_r - lambda Q_c` (plus SAC's entropy term), and learn `lambda >= 0` with the shared
 `sgawp_jax.lagrange` multiplier against a cost limit `d` (default 25 per 1000-step
-episode).
+episode). The registry's defaults use two cost critics (`pessimistic_cost`: their max in
+the target and the actor, the target floored at 0) where OmniSafe uses one; see
+`OffPolicyConfig.learner`.
 
 How lambda is updated (and why): with 1000-step episodes and N synchronous envs, episodes
 finish in bursts of N every 1000 iterations, so "the episodes that finished in this
