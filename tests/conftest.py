@@ -64,6 +64,22 @@ def pytest_configure(config):
                           "--all-envs")
 
 
+# The costliest test files first (seconds of their tests, cold cache, quiet 2-core machine,
+# 2026-12-15, rounded): `--dist loadfile` hands out whole files in this order, so the two
+# workers finish together instead of one of them starting a 3-minute file last. xdist's
+# own reorder (by test count, off in pyproject's addopts) put the 80 cheap env-contract
+# tests first and these late.
+HEAVY_FIRST = ("test_loop.py", "test_fidelity.py", "test_env_contract.py", "test_devices.py",
+               "test_sweep.py", "test_physics.py", "test_rewards_costs.py",
+               "test_mujoco_backend.py", "test_onpolicy.py", "test_offpolicy.py",
+               "test_robot_doggo.py", "test_sgawp_safe.py")
+
+
+def pytest_collection_modifyitems(config, items):
+  rank = {name: i for i, name in enumerate(HEAVY_FIRST)}
+  items.sort(key=lambda item: rank.get(os.path.basename(str(item.fspath)), len(rank)))
+
+
 def pytest_generate_tests(metafunc):
   if "env_name" not in metafunc.fixturenames:
     return

@@ -16,7 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from sgawp_jax import loop, train_cli
+from sgawp_jax import algos, loop, train_cli
 from sgawp_jax.config import (BufferConfig, LearnerConfig, RunConfig, SGAWPConfig,
                               ThresholdConfig)
 from sgawp_jax.testing import PointMassEnv
@@ -120,6 +120,36 @@ def test_determinism_and_resume_equal_uninterrupted(trainer, tmp_path):
   np.testing.assert_equal(strip(rest), strip(full))  # history re-read from metrics.csv
   assert strip(read(tmp_path / "c" / "metrics.csv")) == strip(read(tmp_path / "a" /
                                                                    "metrics.csv"))
+
+
+def _baseline_config(algo):
+  cfg = algos.get(algo).default()
+  if algo.startswith("ppo"):  # 4 envs x 10 steps = 40 env steps per iteration
+    return dataclasses.replace(cfg, num_envs=4, unroll_length=10, hidden=(16, 16),
+                               stagger_groups=1, num_minibatches=2, value_minibatches=2,
+                               value_epochs=1)
+  return dataclasses.replace(cfg, num_envs=4, learning_starts=64, buffer=BufferConfig(capacity=1000),
+                             learner=dataclasses.replace(cfg.learner, hidden=(16, 16),
+                                                         batch_size=32))
+
+
+@pytest.mark.parametrize("algo", ["ppo-lag", "sac-lag"])
+def test_baseline_resume_equals_uninterrupted(algo, tmp_path):
+  """One on-policy and one off-policy baseline, both Lagrangian (multiplier, cost critic
+  or cost value, normaliser and replay ring all go through the checkpoint)."""
+  run, _ = tiny(total_steps=960)
+  cfg = _baseline_config(algo)
+  env = PointMassEnv(40)
+  alg = algos.get(algo).build(env, cfg, episode_length=40, eval_episodes=2)
+  tr = loop.Trainer(alg, run)
+  full = loop.train(run, algo, cfg, trainer=tr, out=str(tmp_path / "a"), progress=False)
+  part = loop.train(dataclasses.replace(run, total_steps=320), algo, cfg, trainer=tr,
+                    out=str(tmp_path / "c"), progress=False)
+  rest = loop.train(run, algo, cfg, trainer=tr, out=str(tmp_path / "c"), resume=True,
+                    progress=False)
+  assert part[-1]["step"] == 320 and rest[-1]["step"] == 960
+  np.testing.assert_equal(strip(rest), strip(full))
+  assert "lagrange_multiplier" in full[-1] and math.isfinite(full[-1]["eval_reward"])
 
 
 def test_out_dir_refusals_and_overwrite(trainer, tmp_path):

@@ -236,10 +236,11 @@ def test_one_host_call_per_batched_step():
                                 np.asarray(flat.data.exact))
 
 
-def test_active_set_equals_full_scene():
+@pytest.mark.parametrize("name", ["PointGoal2", "CarGoal1"])
+def test_active_set_equals_full_scene(name):
   """`step_batch` (robot-only model where nothing is in reach) vs `vmap(step_single)`
   (the full scene for every env): bitwise equal, some envs near a vase."""
-  env = make("PointGoal2", backend="mujoco")
+  env = make(name, backend="mujoco")
   state = _batch(env, 16, seed=3)
   # a vase 0.3 m in front of the robot in half of the envs
   vq = state.info["vase_qpos"]

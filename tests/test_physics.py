@@ -26,7 +26,11 @@ STEPS = 5
 DRIVE = {"Point": (0.0, [1.0, 0.0]), "Car": (np.pi / 2, [1.0, 1.0])}
 
 
-@pytest.fixture(scope="module", params=["PointGoal1", "CarGoal1"])
+# The Car's MJX programs take ~100 s to compile here, so its case runs under -m slow (the
+# C-MuJoCo backend's own active set, the Car's CPU default, is checked against its full
+# scene in tests/test_mujoco_backend.py).
+@pytest.fixture(scope="module",
+                params=["PointGoal1", pytest.param("CarGoal1", marks=pytest.mark.slow)])
 def setup(request):
   env = envs.make(request.param)
   keys = jax.random.split(jax.random.PRNGKey(3), N)
