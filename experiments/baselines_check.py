@@ -138,10 +138,9 @@ def main() -> None:
         rows += [{**r, "step": int(r["step"]), "seed": int(r["seed"]),
                   "eval_reward": float(r["eval_reward"]), "eval_cost": float(r["eval_cost"])}
                  for r in csv.DictReader(f)]
-    impls = {r["impl"].removeprefix("sgawp-jax ") for r in rows}
-    seeds = len({(r["impl"], r["seed"]) for r in rows}) // max(len(impls), 1)
-    _plot(rows, a.png, f"Lagrangian baselines on PointGoal1, {seeds} seeds, 20 eval episodes each"
-          if impls <= set(OMNISAFE_POINTGOAL1) else "PointGoal1",
+    impls = {r["impl"].removeprefix("sgawp-jax ").split(" (")[0] for r in rows}
+    _plot(rows, a.png, "Lagrangian baselines on PointGoal1 (seeds in the legend), 20 eval "
+          "episodes per seed" if impls <= set(OMNISAFE_POINTGOAL1) else "PointGoal1",
           {k: v for k, v in OMNISAFE_POINTGOAL1.items() if k in impls})
     print(f"wrote {a.png}")
     return
