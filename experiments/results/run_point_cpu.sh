@@ -13,8 +13,8 @@ cell() {  # file env label; a done cell is skipped before queueing for the lock
   flock /tmp/sgawp-heavy.lock $S sweep "experiments/$1.toml" --envs "$2" --algos "$3" \
     --stall-timeout 900
 }
-# PPO and PPO-Lag hang with 3 vmapped seeds on this tree (see experiments/results/
-# README.md), so the on-policy cells come last.
+# The on-policy cells come last: they once hung with 3 vmapped seeds (the orthogonal
+# init's batched QR, since replaced; experiments/results/README.md, first session).
 for env in PointButton2 PointPush2; do cell main $env sgawp-DDPG-SPDDPG; done
 cell main PointGoal2 sac
 cell ablation_exploration PointPush2 sgawp-DDPG-SPDDPG
