@@ -75,9 +75,11 @@ HEAVY_FIRST = ("test_loop.py", "test_fidelity.py", "test_env_contract.py", "test
                "test_robot_doggo.py", "test_sgawp_safe.py")
 
 
+_RANK = {name: i for i, name in enumerate(HEAVY_FIRST)}
+
+
 def pytest_collection_modifyitems(config, items):
-  rank = {name: i for i, name in enumerate(HEAVY_FIRST)}
-  items.sort(key=lambda item: rank.get(os.path.basename(str(item.fspath)), len(rank)))
+  items.sort(key=lambda item: _RANK.get(os.path.basename(str(item.fspath)), len(_RANK)))
 
 
 def pytest_generate_tests(metafunc):

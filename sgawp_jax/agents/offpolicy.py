@@ -29,6 +29,7 @@ leaves `[S, ...]`; the env state is `[S, N, ...]`.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from typing import Any, Sequence
 
@@ -105,10 +106,10 @@ class OffPolicyConfig:
 
   @classmethod
   def make(cls, algo: str = "sac", lagrangian: bool = False, **overrides: Any) -> "OffPolicyConfig":
-    """The config of `sac`, `ddpg` (with `lagrangian`: `-lag`, and its pessimistic cost
-    critic) with the 256x256 learner."""
-    return cls(learner=default_learner(algo, pessimistic_cost=lagrangian),
-               lagrangian=lagrangian, **overrides)
+    """The registry's config of `sac`, `ddpg` (with `lagrangian`: `-lag`), plus overrides."""
+    from sgawp_jax import algos  # pylint: disable=g-import-not-at-top
+    cfg = algos.get(algo + ("-lag" if lagrangian else "")).default()
+    return dataclasses.replace(cfg, **overrides) if overrides else cfg
 
 
 @struct.dataclass
