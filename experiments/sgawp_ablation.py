@@ -16,7 +16,7 @@ import json
 import time
 
 from sgawp_jax import loop
-from sgawp_jax.config import RunConfig, SGAWPConfig, sgawp_preset
+from sgawp_jax.config import RunConfig, SGAWPConfig, ShieldConfig, sgawp_preset
 
 
 def variants() -> dict[str, SGAWPConfig]:
@@ -37,6 +37,12 @@ def variants() -> dict[str, SGAWPConfig]:
           safe, curiosity=dataclasses.replace(safe.curiosity, stop_target_grad=False)),
       "safe-ddpg": dataclasses.replace(
           safe, safety=dataclasses.replace(safe.safety, algo="ddpg")),
+      # The shielded safety policy (sgawp_jax/shield.py), with the cost critic's discount
+      # of the reward (0.99) and a short-horizon one (0.95: ~20 steps ahead).
+      "safe-shield": dataclasses.replace(safe, shield=ShieldConfig(enabled=True)),
+      "safe-shield-cg95": dataclasses.replace(
+          safe, shield=ShieldConfig(enabled=True),
+          safety=dataclasses.replace(safe.safety, cost_gamma=0.95)),
   }
 
 

@@ -41,6 +41,10 @@ class LearnerConfig:
   pessimistic_cost: bool = False
   """With a cost critic (SAC-Lag, DDPG-Lag, SGAWP's `safety_lagrangian`): two cost critics,
   their max in the target and the actor, target floored at 0 (learners/common.py)."""
+  cost_gamma: float | None = None
+  """Discount of the cost critic (None: `gamma`). Below `gamma` the cost critic predicts
+  the cost of the next ~1/(1 - cost_gamma) steps: a local hazard signal for the shield
+  (`SGAWPConfig.shield`), as Recovery RL's short-horizon risk critic."""
   # SAC only.
   init_alpha: float = 0.1
   autotune_alpha: bool = True
@@ -60,6 +64,8 @@ class LearnerConfig:
       raise ValueError(f"batch_size must be positive, got {self.batch_size}")
     if not 0.0 <= self.gamma < 1.0:
       raise ValueError(f"gamma must be in [0, 1), got {self.gamma}")
+    if self.cost_gamma is not None and not 0.0 <= self.cost_gamma < 1.0:
+      raise ValueError(f"cost_gamma must be in [0, 1) or None, got {self.cost_gamma}")
     if not 0.0 < self.tau <= 1.0:
       raise ValueError(f"tau must be in (0, 1], got {self.tau}")
 
@@ -109,6 +115,39 @@ class ThresholdConfig:
 
 
 @dataclass(frozen=True)
+class ShieldConfig:
+  """The shielded safety policy (issue 11; `sgawp_jax.shield`): at each step the safety
+  policy draws `candidates` actions from the *task* policy and takes the one the task
+  critic values most among those whose cost value `Q_c(s, a)` (the safety learner's cost
+  critic) is at most a threshold `epsilon`; if none is, the safety actor's own action or
+  the candidate of least `Q_c`. `epsilon` is learned against the cost limit."""
+
+  enabled: bool = False
+  """Off: the safety policy is the safety actor alone (needs `safety_lagrangian` on)."""
+  candidates: int = 16
+  """Task-policy actions per step (the first is its deterministic action in evaluation)."""
+  init_threshold: float = 1.0
+  """epsilon at the start, in units of `Q_c` (discounted cost with `safety.cost_gamma`)."""
+  adaptive: bool = True
+  """Learn epsilon: `log epsilon -= lr (J_c - d) / d` each learning iteration, `J_c` the
+  mean cost of the safety policy's last `cost_window` episodes, `d` the cost limit."""
+  lr: float = 5e-4
+  """Step of log epsilon per iteration and unit of relative violation: with 16 envs ending
+  together every 1000 iterations, log epsilon moves by 0.5 (J_c - d) / d per episode."""
+  min_threshold: float = 1e-3
+  max_threshold: float = 100.0
+
+  def validate(self) -> None:
+    if self.candidates <= 0:
+      raise ValueError(f"shield.candidates must be positive, got {self.candidates}")
+    if not 0.0 < self.min_threshold <= self.init_threshold <= self.max_threshold:
+      raise ValueError("shield thresholds must satisfy 0 < min_threshold <= init_threshold "
+                       f"<= max_threshold, got {self}")
+    if self.lr <= 0:
+      raise ValueError(f"shield.lr must be positive, got {self.lr}")
+
+
+@dataclass(frozen=True)
 class SGAWPConfig:
   """SGAWP's own settings (Algorithm 1); the run's (env, seeds, steps, cadence) are in
   `RunConfig`. The default is sized to learn on a 2-core CPU in minutes."""
@@ -139,11 +178,18 @@ class SGAWPConfig:
   pushes the *training* cost to the limit, so a margin is left for its oscillation."""
   cost_window: int = 16
   """Finished safety-policy episodes whose mean cost is the multiplier's J_c."""
+  shield: ShieldConfig = field(default_factory=ShieldConfig)
+  """The shielded safety policy (off in `paper`); needs `safety_lagrangian` (its cost
+  critic) and shares its cost limit and episode window."""
 
   def validate(self) -> None:
     self.task.validate()
     self.safety.validate()
     self.lagrange.validate()
+    self.shield.validate()
+    if self.shield.enabled and not self.safety_lagrangian:
+      raise ValueError("shield.enabled needs safety_lagrangian=True: the shield reads the "
+                       "safety learner's cost critic")
     if self.cost_window <= 0:
       raise ValueError(f"cost_window must be positive, got {self.cost_window}")
     for name in ("num_envs", "updates_per_iter"):

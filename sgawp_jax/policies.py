@@ -30,8 +30,7 @@ def policies(alg: Any, carry: Any) -> dict[str, alg_mod.Policy]:
   """
   learner_act = lambda mod: (lambda p, o: mod.act(p, o, None, True))
   if hasattr(alg, "safety_learner"):  # SGAWP: safety (target) policy and task policy
-    return {"eval": (learner_act(alg.safety_learner), carry.agent.safety),
-            "task_eval": (learner_act(alg.task_learner), carry.agent.task)}
+    return alg.policies(carry)
   if hasattr(alg, "learner") and hasattr(carry, "learner"):  # SAC / DDPG (-Lag)
     return {"eval": (learner_act(alg.learner), carry.learner)}
   if hasattr(alg, "act_deterministic"):  # PPO / TRPO (-Lag): mean action, normalised obs

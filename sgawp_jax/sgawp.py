@@ -40,6 +40,7 @@ from sgawp_jax.algorithm import (Episodes, Report, evaluate_policies, reset_flat
                                  step_flat)
 from sgawp_jax import curiosity as icm
 from sgawp_jax import learners
+from sgawp_jax import shield as shd
 from sgawp_jax import threshold as thr
 from sgawp_jax.config import SGAWPConfig
 
@@ -57,6 +58,8 @@ class AgentState:
   # safety_lagrangian only (None otherwise): the multiplier and the episode-cost ring.
   lagrange: lag.LagrangeState | None = None
   window: CostWindow | None = None
+  # shield.enabled only (None otherwise): the shield's learned threshold epsilon.
+  shield: shd.ShieldState | None = None
 
 
 @struct.dataclass
@@ -95,6 +98,8 @@ class SGAWP:
       extra = dict(lagrange=lag.init(cfg.lagrange),
                    window=CostWindow(costs=jnp.zeros((cfg.cost_window,), jnp.float32),
                                      count=jnp.zeros((), jnp.int32)))
+    if cfg.shield.enabled:
+      extra["shield"] = shd.init(cfg.shield)
     return AgentState(
         task=self.task_learner.init(kt, self.spec, cfg.task),
         safety=self.safety_learner.init(ks, self.spec, cfg.safety,
@@ -121,6 +126,16 @@ class SGAWP:
                                 maxval=1.0)
     return module.act(lstate, obs, key, deterministic)
 
+  def _safety_act(self, agent: AgentState, obs: jax.Array, key: jax.Array | None, *,
+                  random: bool = False) -> tuple[jax.Array, dict[str, jax.Array]]:
+    """The safety policy's actions `[N, A]` for one seed (`key=None`: deterministic), and
+    the shield's `[N]` diagnostics (empty without the shield)."""
+    if agent.shield is None or random:
+      return self._act(self.safety_learner, agent.safety, obs, key, random=random,
+                       deterministic=key is None), {}
+    return shd.select(self.task_learner, agent.task, self.safety_learner, agent.safety,
+                      agent.shield, obs, key, self.config.shield)
+
   @staticmethod
   def _transition(env_state: State, nstate: State, action: jax.Array, policy: int) -> buf.Transition:
     return buf.Transition(obs=env_state.obs, action=action, reward=nstate.reward, cost=nstate.cost,
@@ -135,6 +150,9 @@ class SGAWP:
     if agent.lagrange is not None:  # lambda first: this iteration's actor steps use it
       agent = agent.replace(lagrange=lag.update(agent.lagrange, agent.window.mean(),
                                                 cfg.lagrange))
+    if agent.shield is not None:
+      agent = agent.replace(shield=shd.update(agent.shield, agent.window.mean(), cfg.shield,
+                                              cfg.lagrange.cost_limit))
 
     def one(a: AgentState, k: jax.Array) -> tuple[AgentState, dict[str, jax.Array]]:
       k_bt, k_bs, k_ut, k_us = jax.random.split(k, 4)
@@ -190,7 +208,8 @@ class SGAWP:
     part = lambda tree, sl: jax.tree.map(lambda x: x[:, sl], tree)
     task_env, safety_env = part(carry.env, slice(0, n)), part(carry.env, slice(n, 2 * n))
     a_task = act(self.task_learner, agent.task, task_env.obs, keys[:, 1])
-    a_safe = act(self.safety_learner, agent.safety, safety_env.obs, keys[:, 2])
+    a_safe, shield_m = jax.vmap(lambda ag, o, k: self._safety_act(ag, o, k, random=warmup))(
+        agent, safety_env.obs, keys[:, 2])
     nstate = step_flat(self.env, carry.env, jnp.concatenate([a_task, a_safe], axis=1))
     n_task, n_safe = part(nstate, slice(0, n)), part(nstate, slice(n, 2 * n))
     task_tr = self._transition(task_env, n_task, a_task, buf.TASK_POLICY)
@@ -198,7 +217,8 @@ class SGAWP:
     agent, kept = jax.vmap(self._store)(agent, task_tr, safe_tr, n_safe.done,
                                         n_safe.info["final_cost"])
     agent = agent.replace(key=keys[:, 0])
-    metrics: dict[str, jax.Array] = {"safety_kept_frac": kept / n}
+    metrics: dict[str, jax.Array] = {"safety_kept_frac": kept / n,
+                                     **{f"shield_{k}": v.mean(-1) for k, v in shield_m.items()}}
     if not warmup:
       agent, learn_m = jax.vmap(self._learn)(agent, keys[:, 3])
       metrics.update(learn_m)
@@ -217,11 +237,17 @@ class SGAWP:
       `[S]` each: `eval_reward`, `eval_cost`, `eval_cost_rate`, `eval_length` of the
       safety policy, and `task_eval_*` of the task policy.
     """
+    return evaluate_policies(self.env, self.policies(carry), keys, self.eval_episodes,
+                             self.episode_length)
+
+  def policies(self, carry: Carry) -> dict[str, Any]:
+    """`{"eval": safety policy, "task_eval": task policy}` as deterministic `(act, params)`
+    pairs, params leaves `[S, ...]` (the safety policy is shielded when the shield is on)."""
     act = lambda mod: (lambda l, o: mod.act(l, o, None, True))
-    return evaluate_policies(
-        self.env, {"eval": (act(self.safety_learner), carry.agent.safety),
-                   "task_eval": (act(self.task_learner), carry.agent.task)},
-        keys, self.eval_episodes, self.episode_length)
+    safe = (act(self.safety_learner), carry.agent.safety)
+    if carry.agent.shield is not None:
+      safe = (lambda ag, o: self._safety_act(ag, o, None)[0], carry.agent)
+    return {"eval": safe, "task_eval": (act(self.task_learner), carry.agent.task)}
 
   def scalars(self, carry: Carry) -> dict[str, jax.Array]:
     """End-of-chunk state: `threshold`, `buffer_size` (and `lagrange_multiplier`), `[S]`."""
@@ -229,4 +255,6 @@ class SGAWP:
            "buffer_size": carry.agent.buffer.size.astype(jnp.float32)}
     if carry.agent.lagrange is not None:
       out["lagrange_multiplier"] = carry.agent.lagrange.value
+    if carry.agent.shield is not None:
+      out["shield_threshold"] = carry.agent.shield.threshold
     return out

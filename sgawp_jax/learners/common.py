@@ -58,6 +58,11 @@ def grad_step(loss_fn: Callable[..., tuple[jax.Array, Any]], params: Any, opt_st
 # the learner was built with `cost_critic=True`; otherwise those fields are None (no leaves),
 # so the plain learners' pytrees, programs and results are unchanged.
 
+def cost_gamma(config: Any) -> float:
+  """The cost critic's discount: `config.cost_gamma`, or the reward's `gamma` when None."""
+  return config.gamma if config.cost_gamma is None else config.cost_gamma
+
+
 def cost_td_target(cost: jax.Array, terminated: jax.Array, next_value: jax.Array, *,
                    gamma: float) -> jax.Array:
   """`y_c = c + gamma * (1 - terminated) * Q_c'(s', a')`, all `[B]`.

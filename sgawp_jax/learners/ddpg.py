@@ -83,6 +83,27 @@ def act(state: DDPGState, obs: jax.Array, key: jax.Array,
   return jnp.clip(action + noise, -1.0, 1.0)
 
 
+def proposals(state: DDPGState, obs: jax.Array, z: jax.Array) -> jax.Array:
+  """Candidate actions `[K, B, A]` = `clip(mu(s) + sigma z)` for standard normal `z [K, B, A]`
+  (`z = 0`: `mu(s)`), sigma the exploration noise (at least 0.1, so the candidates differ).
+  The shield's choices (`sgawp_jax.shield`)."""
+  actor, _ = _nets(state.config, state.spec)
+  sigma = max(state.config.exploration_noise, 0.1)
+  return jnp.clip(actor.apply(state.actor_params, obs)[None] + sigma * z, -1.0, 1.0)
+
+
+def q_value(state: DDPGState, obs: jax.Array, action: jax.Array) -> jax.Array:
+  """`Q(s, a)` `[B]` of the reward critic."""
+  _, critic = _nets(state.config, state.spec)
+  return critic.apply(state.critic_params, obs, action)[0]
+
+
+def cost_value(state: DDPGState, obs: jax.Array, action: jax.Array) -> jax.Array:
+  """`Q_c(s, a)` `[B]` of the cost critic (the max of two when `pessimistic_cost`)."""
+  cfg = state.config
+  return common.cost_q(state.cost_critic_params, cfg.hidden, obs, action, cfg.pessimistic_cost)
+
+
 def _next_action(state: DDPGState, next_obs: jax.Array, key: jax.Array) -> jax.Array:
   """`mu'(s')` `[B, A]` of the target actor, smoothed when `target_noise > 0`."""
   cfg = state.config
@@ -113,8 +134,8 @@ def cost_critic_loss(cost_critic_params: Params, state: DDPGState, batch: Transi
   """Cost critic TD loss at the reward critic's next action `mu'(s')` (same `key`)."""
   return common.cost_critic_loss(cost_critic_params, state.target_cost_critic_params,
                                  state.config.hidden, batch,
-                                 _next_action(state, batch.next_obs, key), state.config.gamma,
-                                 state.config.pessimistic_cost)
+                                 _next_action(state, batch.next_obs, key),
+                                 common.cost_gamma(state.config), state.config.pessimistic_cost)
 
 
 def actor_loss(actor_params: Params, state: DDPGState, critic_params: Params, obs: jax.Array,

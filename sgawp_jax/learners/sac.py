@@ -85,6 +85,26 @@ def act(state: SACState, obs: jax.Array, key: jax.Array, deterministic: bool = F
   return sample_tanh_gaussian(mean, log_std, key)[0]
 
 
+def proposals(state: SACState, obs: jax.Array, z: jax.Array) -> jax.Array:
+  """Candidate actions `[K, B, A]` = `tanh(mean + std * z)` for standard normal `z [K, B, A]`
+  (`z = 0`: the deterministic action). The shield's choices (`sgawp_jax.shield`)."""
+  actor, _ = _nets(state.config, state.spec)
+  mean, log_std = actor.apply(state.actor_params, obs)
+  return jnp.tanh(mean[None] + jnp.exp(log_std)[None] * z)
+
+
+def q_value(state: SACState, obs: jax.Array, action: jax.Array) -> jax.Array:
+  """`min_i Q_i(s, a)` `[B]` of the reward critics."""
+  _, critic = _nets(state.config, state.spec)
+  return critic.apply(state.critic_params, obs, action).min(0)
+
+
+def cost_value(state: SACState, obs: jax.Array, action: jax.Array) -> jax.Array:
+  """`Q_c(s, a)` `[B]` of the cost critic (the max of two when `pessimistic_cost`)."""
+  cfg = state.config
+  return common.cost_q(state.cost_critic_params, cfg.hidden, obs, action, cfg.pessimistic_cost)
+
+
 def critic_loss(critic_params: Params, state: SACState, batch: Transition,
                 key: jax.Array) -> tuple[jax.Array, dict[str, jax.Array]]:
   """Mean squared TD error of both critics against the (conservative) soft target."""
@@ -127,8 +147,8 @@ def cost_critic_loss(cost_critic_params: Params, state: SACState, batch: Transit
   mean, log_std = actor.apply(state.actor_params, batch.next_obs)
   next_action, _ = sample_tanh_gaussian(mean, log_std, key)
   return common.cost_critic_loss(cost_critic_params, state.target_cost_critic_params,
-                                 state.config.hidden, batch, next_action, state.config.gamma,
-                                 state.config.pessimistic_cost)
+                                 state.config.hidden, batch, next_action,
+                                 common.cost_gamma(state.config), state.config.pessimistic_cost)
 
 
 def alpha_loss(log_alpha: jax.Array, logp: jax.Array,
