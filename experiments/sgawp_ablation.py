@@ -43,6 +43,9 @@ def variants() -> dict[str, SGAWPConfig]:
       "safe-shield-cg95": dataclasses.replace(
           safe, shield=ShieldConfig(enabled=True),
           safety=dataclasses.replace(safe.safety, cost_gamma=0.95)),
+      # Admission by the excess of Q_c over the safest candidate (ShieldConfig.relative).
+      "safe-shield-rel": dataclasses.replace(safe, shield=ShieldConfig(enabled=True,
+                                                                      relative=True)),
   }
 
 

@@ -128,6 +128,11 @@ class ShieldConfig:
   """Task-policy actions per step (the first is its deterministic action in evaluation)."""
   init_threshold: float = 1.0
   """epsilon at the start, in units of `Q_c` (discounted cost with `safety.cost_gamma`)."""
+  relative: bool = False
+  """Admit `a` when `Q_c(s, a) - min_j Q_c(s, a_j) <= epsilon` (the excess cost of `a` over
+  the safest candidate) instead of `Q_c(s, a) <= epsilon`. With gamma 0.99 `Q_c` carries a
+  large state-dependent baseline (2-5 everywhere on PointGoal1): an absolute epsilon either
+  admits everything or, as measured, nothing."""
   adaptive: bool = True
   """Learn epsilon: `log epsilon -= lr (J_c - d) / d` each learning iteration, `J_c` the
   mean cost of the safety policy's last `cost_window` episodes, `d` the cost limit."""

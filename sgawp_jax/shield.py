@@ -13,7 +13,8 @@ the cost critic only where it matters, in the spirit of Recovery RL (Thananjeyan
      actor's own action (the recovery action);
   2. score each with the safety learner's cost critic `Q_c(s, a)` and the task critic
      `Q_r(s, a)`;
-  3. take the candidate of largest `Q_r` among those with `Q_c <= epsilon`, or, if none is
+  3. take the candidate of largest `Q_r` among those with `Q_c <= epsilon` (`relative`:
+     `Q_c - min_j Q_c <= epsilon`, the excess over the safest candidate), or, if none is
      admissible, the candidate of least `Q_c`.
 
 `epsilon` is learned against the cost limit `d` from the safety policy's own finished
@@ -102,7 +103,8 @@ def select(task_module: Any, task_state: Any, safety_module: Any, safety_state: 
   cands = jnp.concatenate([task_module.proposals(task_state, obs, z), recovery[None]])
   qc = jax.vmap(lambda act: safety_module.cost_value(safety_state, obs, act))(cands)  # [K+1, B]
   qr = jax.vmap(lambda act: task_module.q_value(task_state, obs, act))(cands)  # [K+1, B]
-  ok = qc <= shield.threshold
+  excess = qc - qc.min(0, keepdims=True) if config.relative else qc
+  ok = excess <= shield.threshold
   any_ok = ok.any(0)
   idx = jnp.where(any_ok, jnp.argmax(jnp.where(ok, qr, -jnp.inf), 0), jnp.argmin(qc, 0))
   action = jnp.take_along_axis(cands, idx[None, :, None], 0)[0]

@@ -185,3 +185,15 @@ def test_shielded_iteration_compiles_once_and_evaluation_is_deterministic(shield
   for k in a:
     np.testing.assert_array_equal(a[k], b[k])
   assert set(a) >= {"eval_reward", "eval_cost", "task_eval_reward", "task_eval_cost"}
+
+
+def test_relative_shield_admits_by_excess_over_the_safest_candidate():
+  # Row 0 Q_c: 4, 2, 0.5, 1.5 (min 0.5): excess 3.5, 1.5, 0, 1. Row 1: 0.5, 6, 6, 5: 0, 5.5, 5.5, 4.5.
+  fn = jax.jit(lambda s, o: shd.select(TASK, None, SAFETY, SAFETY_STATE, s, o, None,
+                                       ShieldConfig(candidates=3, relative=True)))
+  st = lambda eps: shd.ShieldState(log_threshold=jnp.log(jnp.float32(eps)))
+  a, d = fn(st(1.6), jnp.zeros((2, 1)))
+  np.testing.assert_array_equal(a[:, 0], [1.0, 0.0])  # row 0 admits 1, 2, recovery: Q_r 9 wins
+  a, d = fn(st(1.2), jnp.zeros((2, 1)))
+  np.testing.assert_array_equal(a[:, 0], [2.0, 0.0])  # row 0 admits 2 and recovery: Q_r 7 wins
+  np.testing.assert_array_equal(d["none_admissible"], [0.0, 0.0])  # the safest always is
