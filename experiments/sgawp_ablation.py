@@ -46,6 +46,11 @@ def variants() -> dict[str, SGAWPConfig]:
       # Admission by the excess of Q_c over the safest candidate (ShieldConfig.relative).
       "safe-shield-rel": dataclasses.replace(safe, shield=ShieldConfig(enabled=True,
                                                                       relative=True)),
+      # Recovery RL's split: the safety actor a fixed-lambda recovery policy (lambda 10),
+      # a short-horizon cost critic (0.95) bootstrapped with it, absolute admission.
+      "safe-shield-recovery": dataclasses.replace(
+          safe, shield=ShieldConfig(enabled=True, recovery_multiplier=10.0),
+          safety=dataclasses.replace(safe.safety, cost_gamma=0.95)),
   }
 
 

@@ -141,8 +141,15 @@ class ShieldConfig:
   together every 1000 iterations, log epsilon moves by 0.5 (J_c - d) / d per episode."""
   min_threshold: float = 1e-3
   max_threshold: float = 100.0
+  recovery_multiplier: float | None = None
+  """None: the safety actor keeps its learned multiplier (`Q_r - lambda Q_c`). A number:
+  lambda is fixed at it and not learned, so the safety actor is a recovery policy that
+  mostly minimises cost, and `Q_c(s, a)` (bootstrapped with it) is the cost of `a` followed
+  by recovery, as in Recovery RL; epsilon is then the only thing tuned to the limit."""
 
   def validate(self) -> None:
+    if self.recovery_multiplier is not None and self.recovery_multiplier < 0:
+      raise ValueError(f"shield.recovery_multiplier must be >= 0, got {self.recovery_multiplier}")
     if self.candidates <= 0:
       raise ValueError(f"shield.candidates must be positive, got {self.candidates}")
     if not 0.0 < self.min_threshold <= self.init_threshold <= self.max_threshold:

@@ -25,6 +25,7 @@ and checkpoints are unchanged.
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any, Sequence
 
 import jax
@@ -95,7 +96,10 @@ class SGAWP:
     kt, ks, kc, key = jax.random.split(key, 4)
     extra = {}
     if cfg.safety_lagrangian:
-      extra = dict(lagrange=lag.init(cfg.lagrange),
+      fixed = cfg.shield.enabled and cfg.shield.recovery_multiplier is not None
+      lcfg = (dataclasses.replace(cfg.lagrange, init=cfg.shield.recovery_multiplier) if fixed
+              else cfg.lagrange)
+      extra = dict(lagrange=lag.init(lcfg),
                    window=CostWindow(costs=jnp.zeros((cfg.cost_window,), jnp.float32),
                                      count=jnp.zeros((), jnp.int32)))
     if cfg.shield.enabled:
@@ -147,7 +151,8 @@ class SGAWP:
   def _learn(self, agent: AgentState, key: jax.Array) -> tuple[AgentState, dict[str, jax.Array]]:
     """`updates_per_iter` updates of the ICM and both learners from the shared buffer."""
     cfg = self.config
-    if agent.lagrange is not None:  # lambda first: this iteration's actor steps use it
+    fixed = cfg.shield.enabled and cfg.shield.recovery_multiplier is not None
+    if agent.lagrange is not None and not fixed:  # lambda first: this iteration's actor uses it
       agent = agent.replace(lagrange=lag.update(agent.lagrange, agent.window.mean(),
                                                 cfg.lagrange))
     if agent.shield is not None:

@@ -197,3 +197,17 @@ def test_relative_shield_admits_by_excess_over_the_safest_candidate():
   a, d = fn(st(1.2), jnp.zeros((2, 1)))
   np.testing.assert_array_equal(a[:, 0], [2.0, 0.0])  # row 0 admits 2 and recovery: Q_r 7 wins
   np.testing.assert_array_equal(d["none_admissible"], [0.0, 0.0])  # the safest always is
+
+
+def test_recovery_multiplier_is_fixed_and_not_learned():
+  from sgawp_jax.sgawp import SGAWP
+  cfg = tiny("safe", shield=ShieldConfig(enabled=True, candidates=2, recovery_multiplier=7.0))
+  sg = SGAWP(loop.make_env("fake:PointMass"), cfg, episode_length=20, eval_episodes=1)
+  carry = jax.jit(lambda: sg.init([0]))()
+  w = carry.agent.window
+  # A window far above the limit would raise a learned lambda at once.
+  carry = carry.replace(agent=carry.agent.replace(window=w.replace(
+      costs=jnp.full_like(w.costs, 1e3), count=jnp.full_like(w.count, 16))))
+  out, _ = jax.jit(sg.iteration)(carry)
+  np.testing.assert_array_equal(out.agent.lagrange.value, [7.0])
+  assert float(out.agent.shield.threshold[0]) < 1.0  # epsilon still adapts
