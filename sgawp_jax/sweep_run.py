@@ -93,10 +93,25 @@ def find_reusable(cell: sw.Cell, out: str) -> str | None:
     if st.get("status") != "done" or not os.path.exists(os.path.join(src, "final_eval.json")):
       continue
     with open(os.path.join(src, "config.json")) as f:
-      have = json.load(f)
+      have = _with_defaults(json.load(f))
     if {k: have.get(k) for k in want} == want:
       return src
   return None
+
+
+def _with_defaults(meta: dict[str, Any]) -> dict[str, Any]:
+  """A stored config.json's deciding parts with the fields added since it was written
+  filled in at their defaults (new fields default to the old behaviour), JSON-normalised;
+  a config that no longer parses is returned as stored (and so matches nothing new)."""
+  from sgawp_jax import algos  # pylint: disable=g-import-not-at-top
+  from sgawp_jax.config import RunConfig, from_dict, to_dict  # pylint: disable=g-import-not-at-top
+  try:
+    spec = algos.get(meta["algo"])
+    full = {"algo": meta["algo"], "config": to_dict(from_dict(spec.config_type, meta["config"])),
+            "run": to_dict(from_dict(RunConfig, meta["run"]))}
+  except (KeyError, TypeError, ValueError):
+    return meta
+  return json.loads(json.dumps(full))
 
 
 def _code_version() -> str:

@@ -215,3 +215,31 @@ def test_trained_policy_reloads_for_rendering(tiny):
   assert meta["step"] == 1024 and meta["name"] == "DDPG-SPDDPG"
   with pytest.raises(ValueError, match=r"seed 5 is not in .*\[0, 1\]"):
     render.policy_act(d, seed=5)
+
+
+def test_a_cell_run_before_a_config_field_existed_is_still_reused(tiny):
+  # A sibling run whose config.json predates the `shield` field (and the learners'
+  # `cost_gamma`): their defaults are the old behaviour, so it is the same cell.
+  src = os.path.join(tiny["out"], "fake:PointMass", "sgawp-DDPG-SPDDPG")
+  root = os.path.dirname(tiny["out"])
+  old = os.path.join(root, "old", "fake:PointMass", "sgawp-DDPG-SPDDPG")
+  shutil.copytree(src, old)
+  shutil.copy(src + ".status.json", old + ".status.json")
+  with open(os.path.join(old, "config.json")) as f:
+    meta = json.load(f)
+  del meta["config"]["shield"]
+  for learner in ("task", "safety"):
+    del meta["config"][learner]["cost_gamma"]
+  with open(os.path.join(old, "config.json"), "w") as f:
+    json.dump(meta, f)
+  text = sweep_helpers.TINY.replace('name = "tiny"', 'name = "tiny3"').replace(
+      '"fake:Nope", ', "")
+  path = sweep_helpers.write_file(os.path.dirname(tiny["file"]), text, "tiny3.toml")
+  out = os.path.join(root, "tiny3")
+  try:
+    sweep_run.main([path, "--out", out, "--algos", "sgawp-DDPG-SPDDPG"])
+  finally:  # other tests of the module look for siblings of `tiny` too
+    shutil.rmtree(os.path.join(root, "old"))
+  st = sweep_run.read_status(os.path.join(out, "fake:PointMass", "sgawp-DDPG-SPDDPG"))
+  assert st["status"] == "done" and st["copied_from"].endswith(
+      os.path.join("old", "fake:PointMass", "sgawp-DDPG-SPDDPG"))
