@@ -26,6 +26,12 @@ evaluated policy is a function of the state.
 The safety learner's cost critic bootstraps with the safety actor's next action: `Q_c(s,
 a)` is the cost of taking `a` and then following the cost-aware actor, which is what the
 shield needs to know ("can it still be kept safe after `a`?").
+
+Measured (BENCHMARKS.md, issue 11, PointGoal1, 3 seeds x 256k): the shield holds the
+safety policy's cost under the limit but earns no reward. `epsilon` falls until almost
+no task action is admitted, because the TD-trained `Q_c` barely ranks the actions at a
+state (a range of ~0.2 over the candidates against a per-state baseline of 3.5-10). So
+it is off in every preset.
 """
 
 from __future__ import annotations
