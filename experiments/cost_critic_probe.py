@@ -55,7 +55,7 @@ def rollout(alg, carry, m: int, length: int, seed: int, stochastic: bool = False
     act_state = crit_state = jax.tree.map(lambda x: x[0], carry.learner)
   env = alg.env
   s0 = jax.tree.map(lambda x: x[0], reset_flat(env, jax.random.split(jax.random.PRNGKey(seed), 1), m))
-  z = shd._normals(None, 16, (m, alg.spec.action_size)) if sgawp else None  # pylint: disable=protected-access
+  z = shd.candidate_noise(None, 16, (m, alg.spec.action_size)) if sgawp else None
 
   def body(c, _):
     s, k = c

@@ -218,6 +218,12 @@ class SGAWPConfig:
       raise ValueError(f"k_episodes must be positive, got {self.threshold.k_episodes}")
 
   @property
+  def fixed_multiplier(self) -> float | None:
+    """The safety actor's lambda when it is fixed (the shield's `recovery_multiplier`),
+    else None: lambda is learned (or absent without `safety_lagrangian`)."""
+    return self.shield.recovery_multiplier if self.shield.enabled else None
+
+  @property
   def steps_per_iter(self) -> int:
     """Env steps of one SGAWP iteration (task envs + safety envs)."""
     return 2 * self.num_envs

@@ -96,9 +96,8 @@ class SGAWP:
     kt, ks, kc, key = jax.random.split(key, 4)
     extra = {}
     if cfg.safety_lagrangian:
-      fixed = cfg.shield.enabled and cfg.shield.recovery_multiplier is not None
-      lcfg = (dataclasses.replace(cfg.lagrange, init=cfg.shield.recovery_multiplier) if fixed
-              else cfg.lagrange)
+      lcfg = (cfg.lagrange if cfg.fixed_multiplier is None
+              else dataclasses.replace(cfg.lagrange, init=cfg.fixed_multiplier))
       extra = dict(lagrange=lag.init(lcfg),
                    window=CostWindow(costs=jnp.zeros((cfg.cost_window,), jnp.float32),
                                      count=jnp.zeros((), jnp.int32)))
@@ -151,8 +150,8 @@ class SGAWP:
   def _learn(self, agent: AgentState, key: jax.Array) -> tuple[AgentState, dict[str, jax.Array]]:
     """`updates_per_iter` updates of the ICM and both learners from the shared buffer."""
     cfg = self.config
-    fixed = cfg.shield.enabled and cfg.shield.recovery_multiplier is not None
-    if agent.lagrange is not None and not fixed:  # lambda first: this iteration's actor uses it
+    # lambda first: this iteration's actor steps use it (a fixed one is never updated).
+    if agent.lagrange is not None and cfg.fixed_multiplier is None:
       agent = agent.replace(lagrange=lag.update(agent.lagrange, agent.window.mean(),
                                                 cfg.lagrange))
     if agent.shield is not None:

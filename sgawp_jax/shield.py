@@ -78,7 +78,7 @@ def update(state: ShieldState, episode_cost: jax.Array, config: ShieldConfig,
                                              state.log_threshold))
 
 
-def _normals(key: jax.Array | None, k: int, shape: tuple[int, ...]) -> jax.Array:
+def candidate_noise(key: jax.Array | None, k: int, shape: tuple[int, ...]) -> jax.Array:
   """`[k, *shape]` standard normals; without a key fixed draws with the first row 0."""
   if key is not None:
     return jax.random.normal(key, (k,) + shape)
@@ -104,7 +104,7 @@ def select(task_module: Any, task_state: Any, safety_module: Any, safety_state: 
   """
   b, a = obs.shape[0], safety_state.spec.action_size
   k_z, k_r = (None, None) if key is None else jax.random.split(key)
-  z = _normals(k_z, config.candidates, (b, a))
+  z = candidate_noise(k_z, config.candidates, (b, a))
   recovery = safety_module.act(safety_state, obs, k_r, key is None)
   cands = jnp.concatenate([task_module.proposals(task_state, obs, z), recovery[None]])
   qc = jax.vmap(lambda act: safety_module.cost_value(safety_state, obs, act))(cands)  # [K+1, B]

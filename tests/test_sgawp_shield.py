@@ -117,8 +117,8 @@ def test_recovery_is_taken_when_it_is_the_only_admissible_action():
 
 
 def test_evaluation_candidates_are_fixed_and_start_with_the_mean_action():
-  z1 = shd._normals(None, 5, (3, 2))
-  z2 = shd._normals(None, 5, (3, 2))
+  z1 = shd.candidate_noise(None, 5, (3, 2))
+  z2 = shd.candidate_noise(None, 5, (3, 2))
   np.testing.assert_array_equal(z1, z2)
   np.testing.assert_array_equal(z1[0], 0.0)
   assert float(jnp.abs(z1[1:]).sum()) > 0

@@ -130,6 +130,12 @@ def cost_critic_step(loss_fn: Callable[..., tuple[jax.Array, Any]], state: Any, 
   return fields, {"cost_critic_loss": loss, "cost_q": aux["cost_q"]}
 
 
+def cost_value(state: Any, obs: jax.Array, action: jax.Array) -> jax.Array:
+  """`Q_c(s, a)` `[B]` of a SAC or DDPG learner state's own cost critic (`cost_q`)."""
+  cfg = state.config
+  return cost_q(state.cost_critic_params, cfg.hidden, obs, action, cfg.pessimistic_cost)
+
+
 def cost_q(params: Any, hidden: tuple[int, ...], obs: jax.Array, action: jax.Array,
            pessimistic: bool = False) -> jax.Array:
   """`Q_c(s, a)` `[B]`, the max over the ensemble (used by the actor's `Q_r - lambda Q_c`)."""

@@ -98,10 +98,7 @@ def q_value(state: DDPGState, obs: jax.Array, action: jax.Array) -> jax.Array:
   return critic.apply(state.critic_params, obs, action)[0]
 
 
-def cost_value(state: DDPGState, obs: jax.Array, action: jax.Array) -> jax.Array:
-  """`Q_c(s, a)` `[B]` of the cost critic (the max of two when `pessimistic_cost`)."""
-  cfg = state.config
-  return common.cost_q(state.cost_critic_params, cfg.hidden, obs, action, cfg.pessimistic_cost)
+cost_value = common.cost_value
 
 
 def _next_action(state: DDPGState, next_obs: jax.Array, key: jax.Array) -> jax.Array:

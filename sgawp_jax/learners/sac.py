@@ -99,10 +99,7 @@ def q_value(state: SACState, obs: jax.Array, action: jax.Array) -> jax.Array:
   return critic.apply(state.critic_params, obs, action).min(0)
 
 
-def cost_value(state: SACState, obs: jax.Array, action: jax.Array) -> jax.Array:
-  """`Q_c(s, a)` `[B]` of the cost critic (the max of two when `pessimistic_cost`)."""
-  cfg = state.config
-  return common.cost_q(state.cost_critic_params, cfg.hidden, obs, action, cfg.pessimistic_cost)
+cost_value = common.cost_value
 
 
 def critic_loss(critic_params: Params, state: SACState, batch: Transition,
