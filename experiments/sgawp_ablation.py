@@ -48,6 +48,16 @@ def variants() -> dict[str, SGAWPConfig]:
                                                                       relative=True)),
       # Recovery RL's split: the safety actor a fixed-lambda recovery policy (lambda 10),
       # a short-horizon cost critic (0.95) bootstrapped with it, absolute admission.
+      # Fourth session: the safety policy acts deterministically in its training envs
+      # (SGAWPConfig.safety_deterministic), then also without the intrinsic reward.
+      "safe-det": dataclasses.replace(safe, safety_deterministic=True),
+      "safe-det-nocur": dataclasses.replace(
+          safe, safety_deterministic=True,
+          curiosity=dataclasses.replace(safe.curiosity, safety_reward=False)),
+      # ... and guided by the task policy's action (SGAWPConfig.safety_guided).
+      **{f"safe-det-guide{w:g}": dataclasses.replace(
+          safe, safety_deterministic=True, safety_guided=True,
+          safety=dataclasses.replace(safe.safety, guide_weight=w)) for w in (0.1, 0.3, 1.0)},
       "safe-shield-recovery": dataclasses.replace(
           safe, shield=ShieldConfig(enabled=True, recovery_multiplier=10.0),
           safety=dataclasses.replace(safe.safety, cost_gamma=0.95)),

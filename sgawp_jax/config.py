@@ -45,6 +45,10 @@ class LearnerConfig:
   """Discount of the cost critic (None: `gamma`). Below `gamma` the cost critic predicts
   the cost of the next ~1/(1 - cost_gamma) steps: a local hazard signal for the shield
   (`SGAWPConfig.shield`), as Recovery RL's short-horizon risk critic."""
+  guide_weight: float = 0.0
+  """Weight of a guide term in the actor loss, `guide_weight * mean ||mu(s) - g(s)||^2`,
+  `mu(s)` the actor's deterministic action and `g(s)` a guide action passed to `update`
+  (SGAWP's `safety_guided`: the task policy's). Ignored when no guide is passed."""
   # SAC only.
   init_alpha: float = 0.1
   autotune_alpha: bool = True
@@ -66,6 +70,8 @@ class LearnerConfig:
       raise ValueError(f"gamma must be in [0, 1), got {self.gamma}")
     if self.cost_gamma is not None and not 0.0 <= self.cost_gamma < 1.0:
       raise ValueError(f"cost_gamma must be in [0, 1) or None, got {self.cost_gamma}")
+    if self.guide_weight < 0:
+      raise ValueError(f"guide_weight must be >= 0, got {self.guide_weight}")
     if not 0.0 < self.tau <= 1.0:
       raise ValueError(f"tau must be in (0, 1], got {self.tau}")
 
@@ -92,6 +98,11 @@ class CuriosityConfig:
   """Issue 11: no gradient of the forward loss through the target features phi(s'), so the
   forward loss cannot shrink the features to lower itself (the encoder then learns from
   the inverse loss and through phi(s) only). False: the paper's ICM as implemented."""
+  safety_reward: bool = True
+  """Add the intrinsic reward to the safety learner's reward too (the paper's Algorithm 1).
+  False (issue 11): curiosity drives the task policy, the explorer, only; the safety
+  policy is then valued on the task reward alone (at `scale` 0.01 the intrinsic reward is
+  about half of the ~0.02-per-step dense reward on PointGoal1)."""
 
 
 @dataclass(frozen=True)
@@ -190,6 +201,23 @@ class SGAWPConfig:
   pushes the *training* cost to the limit, so a margin is left for its oscillation."""
   cost_window: int = 16
   """Finished safety-policy episodes whose mean cost is the multiplier's J_c."""
+  safety_guided: bool = False
+  """Issue 11: the safety actor's loss gains `safety.guide_weight * ||mu_safety(s) -
+  mu_task(s)||^2` on its batch, the task policy's deterministic action as a guide (as in
+  guided safe exploration, Yang et al. 2023, with the roles turned: here the guide is the
+  one that does the task). Where the cost critic's action gradient is weak (far from
+  hazards) the safety policy then follows the task policy to the goal instead of the
+  noise of `lambda Q_c`; near hazards `lambda Q_c` outweighs it. Needs
+  `safety.guide_weight > 0`."""
+  safety_deterministic: bool = False
+  """Issue 11: the safety policy acts in its training envs as it is evaluated, with its
+  deterministic action (SAC's mean, DDPG without noise; the shield with its evaluation
+  candidates). The task policy is SGAWP's explorer and fills most of the shared buffer,
+  so the safety envs need not explore; then the episodes whose cost drives lambda are
+  those of the evaluated policy. With a stochastic safety policy they are not: the
+  SAC-Lag probe (BENCHMARKS) found training episodes at 28-88 cost while the
+  deterministic policy stood still at 0, and lambda kept rising. False: the paper's
+  stochastic behaviour policy."""
   shield: ShieldConfig = field(default_factory=ShieldConfig)
   """The shielded safety policy (off in `paper`); needs `safety_lagrangian` (its cost
   critic) and shares its cost limit and episode window."""
@@ -202,6 +230,8 @@ class SGAWPConfig:
     if self.shield.enabled and not self.safety_lagrangian:
       raise ValueError("shield.enabled needs safety_lagrangian=True: the shield reads the "
                        "safety learner's cost critic")
+    if self.safety_guided and self.safety.guide_weight <= 0:
+      raise ValueError("safety_guided needs safety.guide_weight > 0")
     if self.cost_window <= 0:
       raise ValueError(f"cost_window must be positive, got {self.cost_window}")
     for name in ("num_envs", "updates_per_iter"):

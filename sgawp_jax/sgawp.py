@@ -164,12 +164,17 @@ class SGAWP:
       bs = buf.sample(a.buffer, k_bs, cfg.safety.batch_size)
       # Intrinsic reward from the ICM before its own update, for both learners.
       r_int_t = icm.intrinsic_reward(a.curiosity, bt)
-      r_int_s = icm.intrinsic_reward(a.curiosity, bs)
+      r_int_s = (icm.intrinsic_reward(a.curiosity, bs) if cfg.curiosity.safety_reward
+                 else jnp.zeros_like(bs.reward))
       cur, m_icm = icm.update(a.curiosity, bt)
       task, m_t = self.task_learner.update(a.task, bt.replace(reward=bt.reward + r_int_t), k_ut)
-      lam = () if a.lagrange is None else (a.lagrange.value,)
+      lam = None if a.lagrange is None else a.lagrange.value
+      # The task policy's deterministic action on the safety batch (safety_guided), from
+      # its parameters before this update's step (`a.task`).
+      guide = (self.task_learner.act(a.task, bs.obs, None, True) if cfg.safety_guided
+               else None)
       safety, m_s = self.safety_learner.update(a.safety, bs.replace(reward=bs.reward + r_int_s),
-                                               k_us, *lam)
+                                               k_us, lam, guide)
       m = {**{f"task/{k}": v for k, v in m_t.items()},
            **{f"safety/{k}": v for k, v in m_s.items()}, **m_icm,
            "intrinsic_reward": r_int_t.mean()}
@@ -212,8 +217,10 @@ class SGAWP:
     part = lambda tree, sl: jax.tree.map(lambda x: x[:, sl], tree)
     task_env, safety_env = part(carry.env, slice(0, n)), part(carry.env, slice(n, 2 * n))
     a_task = act(self.task_learner, agent.task, task_env.obs, keys[:, 1])
-    a_safe, shield_m = jax.vmap(lambda ag, o, k: self._safety_act(ag, o, k, random=warmup))(
-        agent, safety_env.obs, keys[:, 2])
+    det = self.config.safety_deterministic and not warmup
+    a_safe, shield_m = jax.vmap(
+        lambda ag, o, k: self._safety_act(ag, o, None if det else k, random=warmup))(
+            agent, safety_env.obs, keys[:, 2])
     nstate = step_flat(self.env, carry.env, jnp.concatenate([a_task, a_safe], axis=1))
     n_task, n_safe = part(nstate, slice(0, n)), part(nstate, slice(n, 2 * n))
     task_tr = self._transition(task_env, n_task, a_task, buf.TASK_POLICY)

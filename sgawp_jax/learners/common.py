@@ -140,3 +140,10 @@ def cost_q(params: Any, hidden: tuple[int, ...], obs: jax.Array, action: jax.Arr
            pessimistic: bool = False) -> jax.Array:
   """`Q_c(s, a)` `[B]`, the max over the ensemble (used by the actor's `Q_r - lambda Q_c`)."""
   return cost_critic_net(hidden, pessimistic).apply(params, obs, action).max(0)
+
+
+def guide_loss(action: jax.Array, guide: jax.Array, weight: float) -> jax.Array:
+  """`weight * mean_b ||action_b - guide_b||^2` over `[B, A]` actions; no gradient reaches
+  the guide (it is another policy's action, a fixed target here)."""
+  d = action - jax.lax.stop_gradient(guide)
+  return weight * jnp.mean(jnp.sum(d * d, axis=-1))

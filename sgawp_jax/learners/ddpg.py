@@ -137,24 +137,28 @@ def cost_critic_loss(cost_critic_params: Params, state: DDPGState, batch: Transi
 
 def actor_loss(actor_params: Params, state: DDPGState, critic_params: Params, obs: jax.Array,
                cost_critic_params: Params | None = None,
-               multiplier: jax.Array | float = 0.0) -> tuple[jax.Array, None]:
+               multiplier: jax.Array | float = 0.0,
+               guide: jax.Array | None = None) -> tuple[jax.Array, None]:
   """Deterministic policy gradient: `-mean Q(s, mu(s))`.
 
   With `cost_critic_params` (DDPG-Lag): `-mean [Q(s, mu(s)) - multiplier * Q_c(s, mu(s))]`,
-  multiplier `[]`.
+  multiplier `[]`. With `guide` `[B, A]`: plus `guide_weight * mean ||mu(s) - guide||^2`.
   """
   actor, critic = _nets(state.config, state.spec)
-  if cost_critic_params is None:
-    return -critic.apply(critic_params, obs, actor.apply(actor_params, obs))[0].mean(), None
   action = actor.apply(actor_params, obs)
   q = critic.apply(critic_params, obs, action)[0]
-  qc = common.cost_q(cost_critic_params, state.config.hidden, obs, action,
-                       state.config.pessimistic_cost)
-  return -(q - multiplier * qc).mean(), None
+  if cost_critic_params is not None:
+    q = q - multiplier * common.cost_q(cost_critic_params, state.config.hidden, obs, action,
+                                       state.config.pessimistic_cost)
+  loss = -q.mean()
+  if guide is not None:
+    loss = loss + common.guide_loss(action, guide, state.config.guide_weight)
+  return loss, None
 
 
 def update(state: DDPGState, batch: Transition, key: jax.Array,
-           multiplier: jax.Array | None = None) -> tuple[DDPGState, dict[str, jax.Array]]:
+           multiplier: jax.Array | None = None,
+           guide: jax.Array | None = None) -> tuple[DDPGState, dict[str, jax.Array]]:
   """One critic and actor step plus soft updates of both targets (Algorithm 2, 13-15).
 
   Args:
@@ -162,6 +166,7 @@ def update(state: DDPGState, batch: Transition, key: jax.Array,
     multiplier: `[]` lambda >= 0 of the actor objective `Q_r - lambda Q_c`; used (and then
       None means 0) only by a learner with a cost critic, which also takes a cost-critic
       step on `batch.cost` before the actor step.
+    guide: `[B, A]` guide actions for `batch.obs` (the actor's guide term), or None.
   """
   cfg = state.config
   a_opt, c_opt = _opts(cfg)
@@ -170,14 +175,15 @@ def update(state: DDPGState, batch: Transition, key: jax.Array,
   cost, cost_metrics = {}, {}  # new cost-critic fields and their metrics (DDPG-Lag only)
   if state.cost_critic_params is None:
     actor_params, actor_opt, a_loss, _ = grad_step(
-        actor_loss, state.actor_params, state.actor_opt, a_opt, state, critic_params, batch.obs)
+        actor_loss, state.actor_params, state.actor_opt, a_opt, state, critic_params, batch.obs,
+        None, 0.0, guide)
   else:
     cost, cost_metrics = common.cost_critic_step(cost_critic_loss, state, batch, key, c_opt,
                                                  cfg.tau)
     lam = jnp.zeros(()) if multiplier is None else multiplier
     actor_params, actor_opt, a_loss, _ = grad_step(
         actor_loss, state.actor_params, state.actor_opt, a_opt, state, critic_params,
-        batch.obs, cost["cost_critic_params"], jax.lax.stop_gradient(lam))
+        batch.obs, cost["cost_critic_params"], jax.lax.stop_gradient(lam), guide)
   new = state.replace(
       actor_params=actor_params, critic_params=critic_params,
       target_actor_params=soft_update(state.target_actor_params, actor_params, cfg.tau),

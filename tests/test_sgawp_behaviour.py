@@ -1,0 +1,128 @@
+"""How the safety policy behaves and what reward it learns from (issue 11, fourth
+session): `SGAWPConfig.safety_deterministic` (the safety envs run the evaluated,
+deterministic policy) and `CuriosityConfig.safety_reward` (curiosity for the task policy
+only)."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from sgawp_jax import loop
+from sgawp_jax.config import ThresholdConfig
+
+from test_sgawp_safe import tiny
+
+N = 2  # envs per policy in `tiny`
+
+
+def _sgawp(curiosity=None, safety=None, **overrides):
+  """`tiny("safe")` with `overrides`; `curiosity` / `safety`: dicts of fields to change in
+  those sub-configs."""
+  from sgawp_jax.sgawp import SGAWP
+  # Without the threshold every safety transition is stored, at slots [N, 2N).
+  cfg = tiny("safe", threshold=ThresholdConfig(enabled=False), **overrides)
+  cfg = dataclasses.replace(
+      cfg, curiosity=dataclasses.replace(cfg.curiosity, **(curiosity or {})),
+      safety=dataclasses.replace(cfg.safety, **(safety or {})))
+  sg = SGAWP(loop.make_env("fake:PointMass"), cfg, episode_length=20, eval_episodes=1)
+  return sg, jax.jit(sg.iteration), jax.jit(lambda: sg.init([0]))()
+
+
+def _stored_actions(it, carry, key_seed):
+  """Task and safety actions `[N, A]` of one learning iteration from `carry`, the agent's
+  RNG replaced by `key_seed`'s."""
+  agent = carry.agent.replace(key=jax.random.PRNGKey(key_seed)[None])
+  out, _ = it(carry.replace(agent=agent))
+  a = out.agent.buffer.data.action[0]
+  return np.asarray(a[:N]), np.asarray(a[N:2 * N])
+
+
+@pytest.mark.parametrize("deterministic", [True, False])
+def test_safety_envs_act_with_the_deterministic_action_only_when_asked(deterministic):
+  sg, it, carry = _sgawp(safety_deterministic=deterministic)
+  task1, safe1 = _stored_actions(it, carry, 1)
+  task2, safe2 = _stored_actions(it, carry, 2)
+  agent0 = jax.tree.map(lambda x: x[0], carry.agent)
+  obs = jax.tree.map(lambda x: x[0, N:], carry.env).obs
+  mean = np.asarray(sg.safety_learner.act(agent0.safety, obs, None, True))
+  assert not np.allclose(task1, task2)  # the task policy explores either way
+  if deterministic:
+    np.testing.assert_allclose(safe1, mean, rtol=1e-6, atol=1e-7)
+    np.testing.assert_array_equal(safe1, safe2)
+  else:
+    assert not np.allclose(safe1, safe2)
+    assert not np.allclose(safe1, mean)
+
+
+def test_warmup_stays_uniform_with_a_deterministic_safety_policy():
+  sg, _, carry = _sgawp(safety_deterministic=True)
+  out, _ = jax.jit(lambda c: sg.iteration(c, warmup=True))(carry)
+  a = np.asarray(out.agent.buffer.data.action[0, N:2 * N])
+  agent0 = jax.tree.map(lambda x: x[0], carry.agent)
+  obs = jax.tree.map(lambda x: x[0, N:], carry.env).obs
+  assert not np.allclose(a, np.asarray(sg.safety_learner.act(agent0.safety, obs, None, True)))
+
+
+@pytest.mark.parametrize("safety_reward", [True, False])
+def test_the_intrinsic_reward_reaches_the_safety_learner_only_when_asked(safety_reward):
+  """Same seed, same batches: the curiosity scale changes the safety learner's update
+  only if the safety learner gets the intrinsic reward (the task learner's always).
+  Unnormalised, so the first iteration already has an intrinsic reward."""
+  runs = {}
+  for scale in (0.01, 10.0):
+    _, it, carry = _sgawp(curiosity=dict(scale=scale, normalize=False,
+                                         safety_reward=safety_reward))
+    out, _ = it(carry)
+    runs[scale] = out.agent
+  leaves = lambda t: [np.asarray(x) for x in jax.tree.leaves(t)]
+  same = lambda a, b: all(np.array_equal(x, y) for x, y in zip(leaves(a), leaves(b)))
+  assert not same(runs[0.01].task.critic_params, runs[10.0].task.critic_params)
+  assert same(runs[0.01].safety, runs[10.0].safety) is (not safety_reward)
+
+
+# ---- the guide term (SGAWPConfig.safety_guided) ----------------------------------------
+
+@pytest.mark.parametrize("jit", [True, False])
+def test_guide_loss_is_the_weighted_mean_squared_distance(jit):
+  from sgawp_jax.learners import common
+  f = jax.jit(common.guide_loss, static_argnums=2) if jit else common.guide_loss
+  a = jnp.array([[0.0, 1.0], [0.5, -0.5]])
+  g = jnp.array([[1.0, 1.0], [0.5, 0.5]])
+  np.testing.assert_allclose(f(a, g, 0.3), 0.3 * (1.0 + 1.0) / 2, rtol=1e-6)
+  # No gradient reaches the guide.
+  np.testing.assert_array_equal(jax.grad(lambda gg: f(a, gg, 0.3))(g), np.zeros((2, 2)))
+
+
+@pytest.mark.parametrize("algo", ["sac", "ddpg"])
+def test_actor_loss_adds_the_guide_term_at_the_deterministic_action(algo):
+  from sgawp_jax.learners import Spec, common, get
+  from sgawp_jax.config import LearnerConfig
+  mod = get(algo)
+  cfg = LearnerConfig(algo=algo, hidden=(8,), guide_weight=0.7)
+  st = mod.init(jax.random.PRNGKey(0), Spec(3, 2), cfg)
+  obs = jax.random.normal(jax.random.PRNGKey(1), (5, 3))
+  guide = jnp.full((5, 2), 0.25)
+  extra = (jax.random.PRNGKey(2),) if algo == "sac" else ()
+  loss = lambda g: mod.actor_loss(st.actor_params, st, st.critic_params, obs, *extra,
+                                  None, 0.0, g)[0]
+  mu = mod.act(st, obs, None, True)
+  np.testing.assert_allclose(loss(guide) - loss(None), common.guide_loss(mu, guide, 0.7),
+                             rtol=1e-5, atol=1e-7)
+
+
+def test_guided_safety_learner_moves_toward_the_task_policy():
+  """One update with a large guide weight brings the safety actor's deterministic action
+  closer to the task policy's on the batch; a guided config needs a weight."""
+  with pytest.raises(ValueError, match="guide_weight"):
+    dataclasses.replace(tiny("safe"), safety_guided=True).validate()
+  sg, it, carry = _sgawp(safety_guided=True, safety=dict(guide_weight=100.0, actor_lr=1e-2))
+  out, _ = it(carry)
+  ag0, ag1 = (jax.tree.map(lambda x: x[0], c.agent) for c in (carry, out))
+  obs = ag1.buffer.data.obs[:2 * N]
+  task = sg.task_learner.act(ag0.task, obs, None, True)
+  dist = lambda ag: float(jnp.mean(jnp.sum(
+      (sg.safety_learner.act(ag.safety, obs, None, True) - task) ** 2, -1)))
+  assert dist(ag1) < 0.5 * dist(ag0)
