@@ -58,6 +58,12 @@ def variants() -> dict[str, SGAWPConfig]:
       **{f"safe-det-guide{w:g}": dataclasses.replace(
           safe, safety_deterministic=True, safety_guided=True,
           safety=dataclasses.replace(safe.safety, guide_weight=w)) for w in (0.1, 0.3, 1.0)},
+      # ... with a 5x faster multiplier (lr 1e-3): with the guide the policy no longer
+      # collapses to standing still as lambda rises (third session), so it may rise faster.
+      "safe-det-guide0.3-lam1e-3": dataclasses.replace(
+          safe, safety_deterministic=True, safety_guided=True,
+          safety=dataclasses.replace(safe.safety, guide_weight=0.3),
+          lagrange=dataclasses.replace(safe.lagrange, lr=1e-3)),
       "safe-shield-recovery": dataclasses.replace(
           safe, shield=ShieldConfig(enabled=True, recovery_multiplier=10.0),
           safety=dataclasses.replace(safe.safety, cost_gamma=0.95)),

@@ -299,7 +299,23 @@ def safe_config() -> SGAWPConfig:
       threshold=dataclasses.replace(p.threshold, all_episodes=True), safety_lagrangian=True)
 
 
-SGAWP_PRESETS = {"paper": paper_config, "safe": safe_config}
+def guided_config() -> SGAWPConfig:
+  """Issue 11, fourth session: `safe_config()` plus two changes that let the safety policy
+  do the task (PointGoal1, 3 seeds x 256k: safety ER 21.8 at ESC 50.9 over the last three
+  evaluations, against `safe`'s -0.71 / 21.5 and `paper`'s 0.36 / 60.4; BENCHMARKS.md):
+
+  - `safety_deterministic=True`: the safety envs run the evaluated (deterministic) policy,
+    so the episodes that drive lambda are the evaluated policy's; the task policy explores;
+  - `safety_guided=True`, `safety.guide_weight=0.3`: the safety actor's loss pulls its
+    action toward the task policy's, so where `lambda Q_c` has no clear action gradient
+    the safety policy goes to the goal as the task policy does, instead of standing still.
+  """
+  s = safe_config()
+  return dataclasses.replace(s, safety_deterministic=True, safety_guided=True,
+                             safety=dataclasses.replace(s.safety, guide_weight=0.3))
+
+
+SGAWP_PRESETS = {"paper": paper_config, "safe": safe_config, "guided": guided_config}
 """Whole SGAWP configs by name (`sgawp train --preset NAME`)."""
 
 

@@ -35,6 +35,9 @@ def test_paper_preset_is_the_papers_algorithm_and_the_combos_build_on_it():
   s = sgawp_preset("safe")
   assert s.safety_lagrangian and not s.safety.conservative and s.safety.algo == "sac"
   assert s.threshold.all_episodes and s.curiosity.stop_target_grad and s.safety.pessimistic_cost
+  g = sgawp_preset("guided")
+  assert g == dataclasses.replace(s, safety_deterministic=True, safety_guided=True,
+                                  safety=dataclasses.replace(s.safety, guide_weight=0.3))
   with pytest.raises(ValueError, match="unknown preset"):
     sgawp_preset("fast")
 
@@ -193,7 +196,7 @@ def _bandit_action(preset: str) -> float:
   run = jax.jit(lambda c: jax.lax.scan(lambda c, _: (sg.iteration(c)[0], None), c, None,
                                        length=200)[0])
   carry = run(jax.jit(lambda: sg.init([0]))())
-  if preset == "safe":  # the limit is never exceeded: lambda stays at its init 0
+  if preset != "paper":  # the limit is never exceeded: lambda stays at its init 0
     np.testing.assert_array_equal(carry.agent.lagrange.value, [0.0])
   state = jax.tree.map(lambda x: x[0], carry.agent.safety)
   return float(sg.safety_learner.act(state, jnp.ones((1, 1)), None, True)[0, 0])
@@ -203,7 +206,8 @@ def test_probe_bandit_safe_takes_the_arm_the_limit_allows():
   # Risky arm (a > 0): reward 1, cost 1 per episode; safe arm: 0.5, 0. With a cost limit
   # of 1 both arms satisfy the constraint: the paper's fixed r - c still gives up half the
   # reward (safe arm), the safe preset's multiplier stays 0 and it takes the risky arm.
-  assert _bandit_action("paper") < 0 < _bandit_action("safe")
+  # The guided preset too (its guide, the task policy, takes the risky arm as well).
+  assert _bandit_action("paper") < 0 < min(_bandit_action("safe"), _bandit_action("guided"))
 
 
 # ---- the pessimistic cost critic ----------------------------------------------------------
