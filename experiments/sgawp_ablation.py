@@ -64,6 +64,13 @@ def variants() -> dict[str, SGAWPConfig]:
           safe, safety_deterministic=True, safety_guided=True,
           safety=dataclasses.replace(safe.safety, guide_weight=0.3),
           lagrange=dataclasses.replace(safe.lagrange, lr=1e-3)),
+      # ... with a cost critic that looks ~20 steps ahead (cost_gamma 0.95), so its action
+      # gradient is about imminent hazards more than about moving at all; its Q_c is ~5x
+      # smaller, so the multiplier's lr is 10x (2e-3), between the two 1e6 runs above.
+      "guided-cg95-lam2e-3": dataclasses.replace(
+          sgawp_preset("guided"),
+          safety=dataclasses.replace(sgawp_preset("guided").safety, cost_gamma=0.95),
+          lagrange=dataclasses.replace(safe.lagrange, lr=2e-3)),
       "safe-shield-recovery": dataclasses.replace(
           safe, shield=ShieldConfig(enabled=True, recovery_multiplier=10.0),
           safety=dataclasses.replace(safe.safety, cost_gamma=0.95)),
