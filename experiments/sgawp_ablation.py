@@ -58,6 +58,8 @@ def variants() -> dict[str, SGAWPConfig]:
       **{f"safe-det-guide{w:g}": dataclasses.replace(
           safe, safety_deterministic=True, safety_guided=True,
           safety=dataclasses.replace(safe.safety, guide_weight=w)) for w in (0.1, 0.3, 1.0)},
+      # `guided` without the deterministic behaviour (the guide alone).
+      "guided-no-det": dataclasses.replace(sgawp_preset("guided"), safety_deterministic=False),
       # ... with a 5x faster multiplier (lr 1e-3): with the guide the policy no longer
       # collapses to standing still as lambda rises (third session), so it may rise faster.
       "safe-det-guide0.3-lam1e-3": dataclasses.replace(
