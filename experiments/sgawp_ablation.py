@@ -21,7 +21,7 @@ from sgawp_jax.config import RunConfig, SGAWPConfig, ShieldConfig, sgawp_preset
 
 def variants() -> dict[str, SGAWPConfig]:
   """name -> config: the two presets and `safe` minus one change each."""
-  safe = sgawp_preset("safe")
+  safe, guided = sgawp_preset("safe"), sgawp_preset("guided")
   return {
       "safe": safe,  # run it longest: its first rows are the shorter run (same grid)
       "paper": sgawp_preset("paper"),
@@ -46,33 +46,31 @@ def variants() -> dict[str, SGAWPConfig]:
       # Admission by the excess of Q_c over the safest candidate (ShieldConfig.relative).
       "safe-shield-rel": dataclasses.replace(safe, shield=ShieldConfig(enabled=True,
                                                                       relative=True)),
-      # Recovery RL's split: the safety actor a fixed-lambda recovery policy (lambda 10),
-      # a short-horizon cost critic (0.95) bootstrapped with it, absolute admission.
       # Fourth session: the safety policy acts deterministically in its training envs
       # (SGAWPConfig.safety_deterministic), then also without the intrinsic reward.
       "safe-det": dataclasses.replace(safe, safety_deterministic=True),
       "safe-det-nocur": dataclasses.replace(
           safe, safety_deterministic=True,
           curiosity=dataclasses.replace(safe.curiosity, safety_reward=False)),
-      # ... and guided by the task policy's action (SGAWPConfig.safety_guided).
+      # ... and guided by the task policy's action: `guided` with three guide weights
+      # (safe-det-guide0.3 is the `guided` preset itself).
       **{f"safe-det-guide{w:g}": dataclasses.replace(
-          safe, safety_deterministic=True, safety_guided=True,
-          safety=dataclasses.replace(safe.safety, guide_weight=w)) for w in (0.1, 0.3, 1.0)},
+          guided, safety=dataclasses.replace(guided.safety, guide_weight=w))
+         for w in (0.1, 0.3, 1.0)},
       # `guided` without the deterministic behaviour (the guide alone).
-      "guided-no-det": dataclasses.replace(sgawp_preset("guided"), safety_deterministic=False),
+      "guided-no-det": dataclasses.replace(guided, safety_deterministic=False),
       # ... with a 5x faster multiplier (lr 1e-3): with the guide the policy no longer
       # collapses to standing still as lambda rises (third session), so it may rise faster.
       "safe-det-guide0.3-lam1e-3": dataclasses.replace(
-          safe, safety_deterministic=True, safety_guided=True,
-          safety=dataclasses.replace(safe.safety, guide_weight=0.3),
-          lagrange=dataclasses.replace(safe.lagrange, lr=1e-3)),
+          guided, lagrange=dataclasses.replace(guided.lagrange, lr=1e-3)),
       # ... with a cost critic that looks ~20 steps ahead (cost_gamma 0.95), so its action
       # gradient is about imminent hazards more than about moving at all; its Q_c is ~5x
       # smaller, so the multiplier's lr is 10x (2e-3), between the two 1e6 runs above.
       "guided-cg95-lam2e-3": dataclasses.replace(
-          sgawp_preset("guided"),
-          safety=dataclasses.replace(sgawp_preset("guided").safety, cost_gamma=0.95),
-          lagrange=dataclasses.replace(safe.lagrange, lr=2e-3)),
+          guided, safety=dataclasses.replace(guided.safety, cost_gamma=0.95),
+          lagrange=dataclasses.replace(guided.lagrange, lr=2e-3)),
+      # Recovery RL's split: the safety actor a fixed-lambda recovery policy (lambda 10),
+      # a short-horizon cost critic (0.95) bootstrapped with it, absolute admission.
       "safe-shield-recovery": dataclasses.replace(
           safe, shield=ShieldConfig(enabled=True, recovery_multiplier=10.0),
           safety=dataclasses.replace(safe.safety, cost_gamma=0.95)),

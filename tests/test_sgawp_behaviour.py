@@ -1,7 +1,7 @@
 """How the safety policy behaves and what reward it learns from (issue 11, fourth
 session): `SGAWPConfig.safety_deterministic` (the safety envs run the evaluated,
-deterministic policy) and `CuriosityConfig.safety_reward` (curiosity for the task policy
-only)."""
+deterministic policy), `CuriosityConfig.safety_reward` (curiosity for the task policy
+only) and `SGAWPConfig.safety_guided` (the guide term toward the task policy's action)."""
 
 import dataclasses
 
