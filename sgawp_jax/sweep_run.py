@@ -139,7 +139,7 @@ def run_cell(cell: sw.Cell, d: str, final_episodes: int, *, progress: bool = Fal
   base = dict(cell=cell.key, env=cell.env, label=cell.algo.label, algo=cell.algo.name,
               seeds=cell.run.seeds, total_steps=cell.run.total_steps,
               host=socket.gethostname(), started=time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-              code=_code_version(),
+              code=_code_version(), attempt=prev.get("attempt", 0) + 1,
               previous_wall_s=prev.get("wall_s", 0.0) + prev.get("previous_wall_s", 0.0)
               if prev.get("status") != "done" else 0.0)
   _write_status(d, status="running", **base)
@@ -196,7 +196,7 @@ def write_manifest(out: str, sweep: sw.Sweep, all_cells: list[sw.Cell]) -> dict[
     st = read_status(cell_dir(out, c)) or {"status": "pending"}
     rows.append({"cell": c.key, "env": c.env, "label": c.algo.label, "algo": c.algo.name,
                  "index": c.index, "seeds": c.run.seeds, "total_steps": c.run.total_steps,
-                 **{k: st.get(k) for k in ("status", "wall_s", "previous_wall_s", "error",
+                 **{k: st.get(k) for k in ("status", "attempt", "wall_s", "previous_wall_s", "error",
                                            "host", "finished", "code")}})
   man = {"sweep": sweep.name, "file": sweep.path, "description": sweep.description,
          "cost_limit": sweep.cost_limit, "cells": rows}

@@ -192,7 +192,8 @@ def test_jobs_run_cells_in_worker_processes(tiny, tmp_path):
   assert st["fake:PointMass/sgawp-DDPG-SPDDPG"]["status"] == "done"  # untouched
   ran = sweep_run.read_status(os.path.join(out, "fake:Nope", "sgawp-DDPG-SPDDPG"))
   before = sweep_run.read_status(os.path.join(tiny["out"], "fake:Nope", "sgawp-DDPG-SPDDPG"))
-  assert ran["started"] != before["started"]  # retried by a worker, not left as copied
+  # Retried by a worker, not left as copied (a timestamp alone has 1 s resolution).
+  assert ran["attempt"] == before["attempt"] + 1 and ran["status"] == "failed"
 
 
 def test_watchdog_ends_a_stalled_process():
