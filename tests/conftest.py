@@ -33,6 +33,14 @@ _XLA_CACHE = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", ".py
 os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.path.normpath(_XLA_CACHE))
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "1")
 os.environ.setdefault("SGAWP_COMPILE_CACHE", os.environ["JAX_COMPILATION_CACHE_DIR"])
+# The suite compiles far more than it runs (tiny sizes, short rollouts), and on a clean
+# clone (CI) every program is compiled: XLA:CPU's LLVM optimisation was most of the cold
+# suite's 19 minutes. Level 0 keeps XLA's own (HLO) passes and the program's semantics;
+# it only generates less optimised machine code. Training and the benchmarks never set it.
+# Subprocesses the tests start inherit it (tests/test_devices.py appends to it).
+if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
+  os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") +
+                             " --xla_backend_optimization_level=0").strip()
 
 import chex
 import jax

@@ -73,7 +73,8 @@ def _child(mode: str, *args: str) -> None:
 
 
 def _start(*args: str, xla_flags: str = "") -> subprocess.Popen:
-  env = dict(os.environ, XLA_FLAGS=xla_flags, JAX_PLATFORMS="cpu",
+  flags = " ".join(f for f in (os.environ.get("XLA_FLAGS", ""), xla_flags) if f)
+  env = dict(os.environ, XLA_FLAGS=flags, JAX_PLATFORMS="cpu",
              PYTHONPATH=os.pathsep.join([ROOT, os.environ.get("PYTHONPATH", "")]))
   return subprocess.Popen([sys.executable, os.path.abspath(__file__), *args], env=env,
                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)

@@ -181,8 +181,9 @@ def _cli(out, steps, *extra):
 
 def test_kill_9_then_resume_gives_the_uninterrupted_metrics(tmp_path):
   """Subprocesses share the suite's persistent XLA cache (conftest), so only the first
-  of the three compiles."""
-  steps = 8000
+  of the three compiles. The victim is killed right after its first checkpoint (160
+  steps), so 2,400 steps leave it 14 more checkpoints to die before."""
+  steps = 2400
   full = _cli(str(tmp_path / "full"), steps)
   assert full.wait(timeout=600) == 0, full.stderr.read().decode()[-2000:]
   victim = _cli(str(tmp_path / "k"), steps)

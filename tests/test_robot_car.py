@@ -163,6 +163,7 @@ def test_mjx_model_in_c_mujoco_equals_reference():
                                   c_rollout(ref, qpos0, qvel0, a)["qpos"], err_msg=name)
 
 
+@pytest.mark.slow  # MJX Car (the GPU path; C MuJoCo is the CPU default): ~40 s of tracing
 def test_trajectories_match_c_mujoco(runs):
   _, seqs, _, out, c = runs
   for i, name in enumerate(seqs):
@@ -175,6 +176,7 @@ def test_trajectories_match_c_mujoco(runs):
   assert np.linalg.norm(c["spin"]["qpos"][-1, :2]) < 0.1
 
 
+@pytest.mark.slow  # MJX Car (the GPU path; C MuJoCo is the CPU default): ~40 s of tracing
 def test_sensors_match_c_mujoco(runs):
   ref, _, acts, out, _ = runs
   d = mujoco.MjData(ref)

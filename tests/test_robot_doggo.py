@@ -157,9 +157,11 @@ def test_pair_set_reproduces_the_original_contacts_in_c(spec):
     np.testing.assert_allclose(c_rollout(pairs, acts), c_rollout(ref, acts), atol=1e-9)
 
 
-# C's contact frames are an opt-in patch (envs.robots.doggo): checked under -m slow.
-@pytest.mark.parametrize("c_frames", [False, pytest.param(True, marks=pytest.mark.slow)],
-                         ids=["mjx_frames", "c_frames"])
+# MJX Doggo rollouts are the GPU path (C MuJoCo is the CPU default) and ~30 s of tracing:
+# under -m slow, as is the opt-in patch of C's contact frames (envs.robots.doggo). The
+# default suite keeps the MJX sensor check below.
+@pytest.mark.slow
+@pytest.mark.parametrize("c_frames", [False, True], ids=["mjx_frames", "c_frames"])
 def test_mjx_trajectories_match_c_mujoco(reference, c_frames):
   _, acts, qc = reference
   qj = mjx_rollouts(DOGGO, acts, c_frames)
