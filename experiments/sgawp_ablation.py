@@ -69,6 +69,15 @@ def variants() -> dict[str, SGAWPConfig]:
       "guided-cg95-lam2e-3": dataclasses.replace(
           guided, safety=dataclasses.replace(guided.safety, cost_gamma=0.95),
           lagrange=dataclasses.replace(guided.lagrange, lr=2e-3)),
+      # Fifth session: the safety actor's reward term is the task learner's critic
+      # (SGAWPConfig.safety_task_critic), with the guide (and lambda's lr 2e-4 or 1e-3, the
+      # two 1e6 guided runs above) and without it.
+      "guided-task-critic": dataclasses.replace(guided, safety_task_critic=True),
+      "guided-task-critic-lam1e-3": dataclasses.replace(
+          guided, safety_task_critic=True,
+          lagrange=dataclasses.replace(guided.lagrange, lr=1e-3)),
+      "safe-det-task-critic": dataclasses.replace(safe, safety_deterministic=True,
+                                                  safety_task_critic=True),
       # Recovery RL's split: the safety actor a fixed-lambda recovery policy (lambda 10),
       # a short-horizon cost critic (0.95) bootstrapped with it, absolute admission.
       "safe-shield-recovery": dataclasses.replace(

@@ -218,6 +218,14 @@ class SGAWPConfig:
   SAC-Lag probe (BENCHMARKS) found training episodes at 28-88 cost while the
   deterministic policy stood still at 0, and lambda kept rising. False: the paper's
   stochastic behaviour policy."""
+  safety_task_critic: bool = False
+  """Issue 11: the safety actor maximises `Q_task(s, a) - lambda Q_c(s, a)`, the task
+  learner's reward critic in place of its own (which still trains). Its own critic values
+  the continuation under the safety policy: once that policy turns cautious, its `Q_r`
+  flattens (the 1e6 guided run's batch-mean `Q_r` fell from 1.2 to 0.3) and the reward
+  gradient goes with it. The task critic values the continuation under the task policy,
+  which keeps reaching goals, so its action gradient says where a detour costs reward and
+  where it does not, unlike the guide's uniform pull. Needs `safety_lagrangian`."""
   shield: ShieldConfig = field(default_factory=ShieldConfig)
   """The shielded safety policy (off in `paper`); needs `safety_lagrangian` (its cost
   critic) and shares its cost limit and episode window."""
@@ -230,6 +238,9 @@ class SGAWPConfig:
     if self.shield.enabled and not self.safety_lagrangian:
       raise ValueError("shield.enabled needs safety_lagrangian=True: the shield reads the "
                        "safety learner's cost critic")
+    if self.safety_task_critic and not self.safety_lagrangian:
+      raise ValueError("safety_task_critic needs safety_lagrangian=True: without a cost "
+                       "critic the safety actor would just be the task actor")
     if self.safety_guided and self.safety.guide_weight <= 0:
       raise ValueError("safety_guided needs safety.guide_weight > 0")
     if self.cost_window <= 0:

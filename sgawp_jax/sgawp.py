@@ -173,8 +173,12 @@ class SGAWP:
       # its parameters before this update's step (`a.task`).
       guide = (self.task_learner.act(a.task, bs.obs, None, True) if cfg.safety_guided
                else None)
+      # safety_task_critic: the task critic (same pre-update parameters) as the safety
+      # actor's reward term.
+      reward_q = ((lambda o, act: self.task_learner.q_value(a.task, o, act))
+                  if cfg.safety_task_critic else None)
       safety, m_s = self.safety_learner.update(a.safety, bs.replace(reward=bs.reward + r_int_s),
-                                               k_us, lam, guide)
+                                               k_us, lam, guide, reward_q)
       m = {**{f"task/{k}": v for k, v in m_t.items()},
            **{f"safety/{k}": v for k, v in m_s.items()}, **m_icm,
            "intrinsic_reward": r_int_t.mean()}

@@ -4,6 +4,7 @@ deterministic policy), `CuriosityConfig.safety_reward` (curiosity for the task p
 only) and `SGAWPConfig.safety_guided` (the guide term toward the task policy's action)."""
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -20,13 +21,19 @@ N = 2  # envs per policy in `tiny`
 
 def _sgawp(curiosity=None, safety=None, **overrides):
   """`tiny("safe")` with `overrides`; `curiosity` / `safety`: dicts of fields to change in
-  those sub-configs."""
-  from sgawp_jax.sgawp import SGAWP
+  those sub-configs. Tests asking for the same config share one jitted iteration (tracing
+  it is most of each test's time)."""
   # Without the threshold every safety transition is stored, at slots [N, 2N).
   cfg = tiny("safe", threshold=ThresholdConfig(enabled=False), **overrides)
   cfg = dataclasses.replace(
       cfg, curiosity=dataclasses.replace(cfg.curiosity, **(curiosity or {})),
       safety=dataclasses.replace(cfg.safety, **(safety or {})))
+  return _built(cfg)
+
+
+@functools.lru_cache(maxsize=None)
+def _built(cfg):
+  from sgawp_jax.sgawp import SGAWP
   sg = SGAWP(loop.make_env("fake:PointMass"), cfg, episode_length=20, eval_episodes=1)
   return sg, jax.jit(sg.iteration), jax.jit(lambda: sg.init([0]))()
 
@@ -68,19 +75,19 @@ def test_warmup_stays_uniform_with_a_deterministic_safety_policy():
 
 @pytest.mark.parametrize("safety_reward", [True, False])
 def test_the_intrinsic_reward_reaches_the_safety_learner_only_when_asked(safety_reward):
-  """Same seed, same batches: the curiosity scale changes the safety learner's update
-  only if the safety learner gets the intrinsic reward (the task learner's always).
-  Unnormalised, so the first iteration already has an intrinsic reward."""
-  runs = {}
-  for scale in (0.01, 10.0):
-    _, it, carry = _sgawp(curiosity=dict(scale=scale, normalize=False,
-                                         safety_reward=safety_reward))
-    out, _ = it(carry)
-    runs[scale] = out.agent
+  """Same seed, same batches, two ICMs (one with every weight scaled 3x, so another
+  intrinsic reward): that changes the safety learner's update only if the safety learner
+  gets the intrinsic reward (the task learner's always). Unnormalised, so the first
+  iteration already has an intrinsic reward; one program for both ICMs."""
+  _, it, carry = _sgawp(curiosity=dict(normalize=False, safety_reward=safety_reward))
+  cur = carry.agent.curiosity
+  loud = cur.replace(params=jax.tree.map(lambda x: 3.0 * x, cur.params))
+  runs = [it(carry.replace(agent=carry.agent.replace(curiosity=c)))[0].agent
+          for c in (cur, loud)]
   leaves = lambda t: [np.asarray(x) for x in jax.tree.leaves(t)]
   same = lambda a, b: all(np.array_equal(x, y) for x, y in zip(leaves(a), leaves(b)))
-  assert not same(runs[0.01].task.critic_params, runs[10.0].task.critic_params)
-  assert same(runs[0.01].safety, runs[10.0].safety) is (not safety_reward)
+  assert not same(runs[0].task.critic_params, runs[1].task.critic_params)
+  assert same(runs[0].safety, runs[1].safety) is (not safety_reward)
 
 
 # ---- the guide term (SGAWPConfig.safety_guided) ----------------------------------------
@@ -126,3 +133,51 @@ def test_guided_safety_learner_moves_toward_the_task_policy():
   dist = lambda ag: float(jnp.mean(jnp.sum(
       (sg.safety_learner.act(ag.safety, obs, None, True) - task) ** 2, -1)))
   assert dist(ag1) < 0.5 * dist(ag0)
+
+
+# ---- the task critic as the safety actor's reward term (safety_task_critic) -------------
+
+@pytest.mark.parametrize("algo", ["sac", "ddpg"])
+@pytest.mark.parametrize("jit", [True, False])
+def test_actor_loss_takes_the_given_reward_critic_in_place_of_its_own(algo, jit):
+  from sgawp_jax.learners import Spec, get
+  from sgawp_jax.config import LearnerConfig
+  mod = get(algo)
+  st = mod.init(jax.random.PRNGKey(0), Spec(3, 2), LearnerConfig(algo=algo, hidden=(8,)))
+  obs = jax.random.normal(jax.random.PRNGKey(1), (5, 3))
+  extra = (jax.random.PRNGKey(2),) if algo == "sac" else ()
+
+  def loss(critic_params, reward_q):
+    f = lambda cp: mod.actor_loss(st.actor_params, st, cp, obs, *extra, None, 0.0, None,
+                                  reward_q)[0]
+    return (jax.jit(f) if jit else f)(critic_params)
+
+  own = lambda o, a: mod.q_value(st, o, a)
+  np.testing.assert_allclose(loss(st.critic_params, own), loss(st.critic_params, None),
+                             rtol=1e-6)
+  # With a given critic the learner's own critic is not read at all ...
+  other = jax.tree.map(lambda x: x + 1.0, st.critic_params)
+  lin = lambda o, a: 3.0 * a.sum(-1)
+  assert float(loss(other, lin)) == float(loss(st.critic_params, lin))
+  # ... and the given critic enters exactly: a constant shift moves the loss by -shift.
+  np.testing.assert_allclose(loss(other, lambda o, a: lin(o, a) + 5.0) - loss(other, lin), -5.0,
+                             rtol=1e-5)
+  if algo == "ddpg":
+    mu = mod.act(st, obs, None, True)
+    np.testing.assert_allclose(loss(other, lin), -3.0 * mu.sum(-1).mean(), rtol=1e-5)
+
+
+@pytest.mark.parametrize("task_critic", [True, False])
+def test_the_safety_actor_reads_the_task_critic_only_when_asked(task_critic):
+  """With `safety_task_critic` the safety actor's step does not depend on the safety
+  learner's own reward critic (bit-identical after perturbing it); without it, it does."""
+  with pytest.raises(ValueError, match="safety_task_critic needs safety_lagrangian"):
+    dataclasses.replace(tiny("paper"), safety_task_critic=True).validate()
+  sg, it, carry = _sgawp(safety_task_critic=task_critic)
+  carry, _ = it(carry)  # past warm-up (learning_starts) into learning iterations
+  carry, _ = it(carry)
+  moved = carry.replace(agent=carry.agent.replace(safety=carry.agent.safety.replace(
+      critic_params=jax.tree.map(lambda x: x * 1.5, carry.agent.safety.critic_params))))
+  a, b = (it(c)[0].agent.safety.actor_params for c in (carry, moved))
+  same = all(np.array_equal(x, y) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)))
+  assert same == task_critic

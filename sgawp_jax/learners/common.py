@@ -13,6 +13,10 @@ import optax
 
 from sgawp_jax.networks import Critic
 
+RewardQ = Callable[[jax.Array, jax.Array], jax.Array]
+"""`(obs [B, O], action [B, A]) -> Q [B]`: a reward critic an actor can be given in place of
+its own (SGAWP's `safety_task_critic`: the task learner's critic for the safety actor)."""
+
 
 @dataclass(frozen=True)
 class Spec:

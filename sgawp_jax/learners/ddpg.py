@@ -138,15 +138,18 @@ def cost_critic_loss(cost_critic_params: Params, state: DDPGState, batch: Transi
 def actor_loss(actor_params: Params, state: DDPGState, critic_params: Params, obs: jax.Array,
                cost_critic_params: Params | None = None,
                multiplier: jax.Array | float = 0.0,
-               guide: jax.Array | None = None) -> tuple[jax.Array, None]:
+               guide: jax.Array | None = None,
+               reward_q: common.RewardQ | None = None) -> tuple[jax.Array, None]:
   """Deterministic policy gradient: `-mean Q(s, mu(s))`.
 
   With `cost_critic_params` (DDPG-Lag): `-mean [Q(s, mu(s)) - multiplier * Q_c(s, mu(s))]`,
   multiplier `[]`. With `guide` `[B, A]`: plus `guide_weight * mean ||mu(s) - guide||^2`.
+  With `reward_q` (`(obs [B, O], action [B, A]) -> [B]`, another learner's critic): it
+  replaces `Q` in the objective (this learner's critic still trains).
   """
   actor, critic = _nets(state.config, state.spec)
   action = actor.apply(actor_params, obs)
-  q = critic.apply(critic_params, obs, action)[0]
+  q = critic.apply(critic_params, obs, action)[0] if reward_q is None else reward_q(obs, action)
   if cost_critic_params is not None:
     q = q - multiplier * common.cost_q(cost_critic_params, state.config.hidden, obs, action,
                                        state.config.pessimistic_cost)
@@ -157,8 +160,8 @@ def actor_loss(actor_params: Params, state: DDPGState, critic_params: Params, ob
 
 
 def update(state: DDPGState, batch: Transition, key: jax.Array,
-           multiplier: jax.Array | None = None,
-           guide: jax.Array | None = None) -> tuple[DDPGState, dict[str, jax.Array]]:
+           multiplier: jax.Array | None = None, guide: jax.Array | None = None,
+           reward_q: common.RewardQ | None = None) -> tuple[DDPGState, dict[str, jax.Array]]:
   """One critic and actor step plus soft updates of both targets (Algorithm 2, 13-15).
 
   Args:
@@ -167,6 +170,8 @@ def update(state: DDPGState, batch: Transition, key: jax.Array,
       None means 0) only by a learner with a cost critic, which also takes a cost-critic
       step on `batch.cost` before the actor step.
     guide: `[B, A]` guide actions for `batch.obs` (the actor's guide term), or None.
+    reward_q: the actor's reward critic `(obs [B, O], action [B, A]) -> [B]` in place of
+      its own (gradients reach the action only), or None.
   """
   cfg = state.config
   a_opt, c_opt = _opts(cfg)
@@ -176,14 +181,14 @@ def update(state: DDPGState, batch: Transition, key: jax.Array,
   if state.cost_critic_params is None:
     actor_params, actor_opt, a_loss, _ = grad_step(
         actor_loss, state.actor_params, state.actor_opt, a_opt, state, critic_params, batch.obs,
-        None, 0.0, guide)
+        None, 0.0, guide, reward_q)
   else:
     cost, cost_metrics = common.cost_critic_step(cost_critic_loss, state, batch, key, c_opt,
                                                  cfg.tau)
     lam = jnp.zeros(()) if multiplier is None else multiplier
     actor_params, actor_opt, a_loss, _ = grad_step(
         actor_loss, state.actor_params, state.actor_opt, a_opt, state, critic_params,
-        batch.obs, cost["cost_critic_params"], jax.lax.stop_gradient(lam), guide)
+        batch.obs, cost["cost_critic_params"], jax.lax.stop_gradient(lam), guide, reward_q)
   new = state.replace(
       actor_params=actor_params, critic_params=critic_params,
       target_actor_params=soft_update(state.target_actor_params, actor_params, cfg.tau),

@@ -121,17 +121,21 @@ def critic_loss(critic_params: Params, state: SACState, batch: Transition,
 def actor_loss(actor_params: Params, state: SACState, critic_params: Params, obs: jax.Array,
                key: jax.Array, cost_critic_params: Params | None = None,
                multiplier: jax.Array | float = 0.0,
-               guide: jax.Array | None = None) -> tuple[jax.Array, jax.Array]:
+               guide: jax.Array | None = None,
+               reward_q: common.RewardQ | None = None) -> tuple[jax.Array, jax.Array]:
   """`E[alpha log pi(a|s) - min_i Q_i(s, a)]`; aux is the log-prob `[B]`.
 
   With `cost_critic_params` (SAC-Lag) the objective is `Q_r - lambda Q_c`:
   `E[alpha log pi(a|s) - (min_i Q_i(s, a) - multiplier * Q_c(s, a))]`, multiplier `[]`.
   With `guide` `[B, A]`: plus `guide_weight * mean ||tanh(mean(s)) - guide||^2`.
+  With `reward_q` (`(obs [B, O], action [B, A]) -> [B]`, another learner's critic): it
+  replaces `min_i Q_i` in the objective (this learner's critics still train).
   """
   actor, critic = _nets(state.config, state.spec)
   mean, log_std = actor.apply(actor_params, obs)
   action, logp = sample_tanh_gaussian(mean, log_std, key)
-  q = critic.apply(critic_params, obs, action).min(0)
+  q = (critic.apply(critic_params, obs, action).min(0) if reward_q is None
+       else reward_q(obs, action))
   if cost_critic_params is not None:
     q = q - multiplier * common.cost_q(cost_critic_params, state.config.hidden, obs, action,
                        state.config.pessimistic_cost)
@@ -160,8 +164,8 @@ def alpha_loss(log_alpha: jax.Array, logp: jax.Array,
 
 
 def update(state: SACState, batch: Transition, key: jax.Array,
-           multiplier: jax.Array | None = None,
-           guide: jax.Array | None = None) -> tuple[SACState, dict[str, jax.Array]]:
+           multiplier: jax.Array | None = None, guide: jax.Array | None = None,
+           reward_q: common.RewardQ | None = None) -> tuple[SACState, dict[str, jax.Array]]:
   """One critic, actor and temperature step plus the soft target update.
 
   Args:
@@ -170,6 +174,8 @@ def update(state: SACState, batch: Transition, key: jax.Array,
       None means 0) only by a learner with a cost critic, which also takes a cost-critic
       step on `batch.cost` before the actor step.
     guide: `[B, A]` guide actions for `batch.obs` (the actor's guide term), or None.
+    reward_q: the actor's reward critic `(obs [B, O], action [B, A]) -> [B]` in place of
+      its own (gradients reach the action only), or None.
   """
   cfg = state.config
   a_opt, c_opt, al_opt = _opts(cfg)
@@ -180,14 +186,15 @@ def update(state: SACState, batch: Transition, key: jax.Array,
   if state.cost_critic_params is None:
     actor_params, actor_opt, a_loss, logp = grad_step(
         actor_loss, state.actor_params, state.actor_opt, a_opt, state, critic_params,
-        batch.obs, ka, None, 0.0, guide)
+        batch.obs, ka, None, 0.0, guide, reward_q)
   else:
     cost, cost_metrics = common.cost_critic_step(cost_critic_loss, state, batch, kc, c_opt,
                                                  cfg.tau)
     lam = jnp.zeros(()) if multiplier is None else multiplier
     actor_params, actor_opt, a_loss, logp = grad_step(
         actor_loss, state.actor_params, state.actor_opt, a_opt, state, critic_params,
-        batch.obs, ka, cost["cost_critic_params"], jax.lax.stop_gradient(lam), guide)
+        batch.obs, ka, cost["cost_critic_params"], jax.lax.stop_gradient(lam), guide,
+        reward_q)
   if cfg.autotune_alpha:
     log_alpha, alpha_opt, _, _ = grad_step(alpha_loss, state.log_alpha, state.alpha_opt, al_opt,
                                            logp, -float(state.spec.action_size))
