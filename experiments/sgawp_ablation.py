@@ -63,6 +63,9 @@ def variants() -> dict[str, SGAWPConfig]:
       # collapses to standing still as lambda rises (third session), so it may rise faster.
       "safe-det-guide0.3-lam1e-3": dataclasses.replace(
           guided, lagrange=dataclasses.replace(guided.lagrange, lr=1e-3)),
+      # ... and in between (lr 5e-4, fifth session).
+      "guided-lam5e-4": dataclasses.replace(
+          guided, lagrange=dataclasses.replace(guided.lagrange, lr=5e-4)),
       # ... with a cost critic that looks ~20 steps ahead (cost_gamma 0.95), so its action
       # gradient is about imminent hazards more than about moving at all; its Q_c is ~5x
       # smaller, so the multiplier's lr is 10x (2e-3), between the two 1e6 runs above.

@@ -35,6 +35,7 @@ def test_adapter_maps_the_state(envcache):
   assert float(trunc.done) == 1.0 and float(trunc.info["truncation"]) == 1.0
 
 
+@pytest.mark.slow  # a brax PPO training run (~25 s cold); the wrapper contract above stays
 def test_ppo_train_runs_on_point_goal0():
   from brax.training.agents.ppo import train as ppo  # pylint: disable=g-import-not-at-top
 

@@ -179,6 +179,9 @@ def _cli(out, steps, *extra):
   return subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
 
 
+# Three CLI processes (~55 s cold): under -m slow. Resume equality in-process stays in the
+# default suite (test_determinism_and_resume_equal_uninterrupted, the baselines' resume).
+@pytest.mark.slow
 def test_kill_9_then_resume_gives_the_uninterrupted_metrics(tmp_path):
   """Subprocesses share the suite's persistent XLA cache (conftest), so only the first
   of the three compiles. The victim is killed right after its first checkpoint (160
