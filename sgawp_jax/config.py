@@ -225,7 +225,9 @@ class SGAWPConfig:
   flattens (the 1e6 guided run's batch-mean `Q_r` fell from 1.2 to 0.3) and the reward
   gradient goes with it. The task critic values the continuation under the task policy,
   which keeps reaching goals, so its action gradient says where a detour costs reward and
-  where it does not, unlike the guide's uniform pull. Needs `safety_lagrangian`."""
+  where it does not, unlike the guide's uniform pull. Needs `safety_lagrangian`.
+  Measured on PointGoal1 with `guided` (BENCHMARKS, fifth session): no change at either
+  lambda pace (lr 2e-4 to 256k, 1e-3 to 352k), so it is off in every preset."""
   shield: ShieldConfig = field(default_factory=ShieldConfig)
   """The shielded safety policy (off in `paper`); needs `safety_lagrangian` (its cost
   critic) and shares its cost limit and episode window."""
