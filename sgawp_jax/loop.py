@@ -242,7 +242,8 @@ def train(run: RunConfig, algo: str = "sgawp", config: Any = None, *, env: Any =
   timing, t0 = Timing(), time.time()
   state, resume_step, ckpt, log = None, None, None, None
   if out is not None:
-    rundir.prepare(out, meta, resume=resume, overwrite=overwrite)
+    rundir.prepare(out, meta, resume=resume, overwrite=overwrite,
+                   defaults={"config": to_dict(type(config)())})
     ckpt = Checkpointer(os.path.join(out, "checkpoints"), run.max_to_keep, meta)
     if resume:
       state, resume_step = ckpt.restore(trainer.abstract_state())

@@ -50,26 +50,37 @@ def atomic_write(path: str, text: str) -> None:
   os.replace(tmp, path)
 
 
-def _diff(a: Any, b: Any, prefix: str = "") -> list[str]:
-  """Dotted names of the fields where two JSON-like trees differ."""
+def _diff(a: Any, b: Any, prefix: str = "", defaults: Any = None) -> list[str]:
+  """Dotted names of the fields where two JSON-like trees differ (stored `a`, requested
+  `b`). A key `a` lacks is no difference where `b` holds its value in `defaults` (same
+  shape as `b`): the stored run was written before the field existed, and a new field's
+  default is the behaviour from before it."""
   if isinstance(a, dict) and isinstance(b, dict):
     out = []
     for k in sorted(set(a) | set(b)):
-      out += _diff(a.get(k), b.get(k), f"{prefix}{k}.")
+      d = defaults.get(k) if isinstance(defaults, dict) else None
+      if (k not in a and k in b and isinstance(defaults, dict) and k in defaults
+          and b[k] == d):
+        continue
+      out += _diff(a.get(k), b.get(k), f"{prefix}{k}.", d)
     return out
   if a != b:
     return [f"{prefix[:-1]} (stored {a!r}, requested {b!r})"]
   return []
 
 
-def prepare(out: str, meta: dict[str, Any], *, resume: bool, overwrite: bool) -> None:
+def prepare(out: str, meta: dict[str, Any], *, resume: bool, overwrite: bool,
+            defaults: dict[str, Any] | None = None) -> None:
   """Checks `out` for the requested start and writes config.json.
 
   Raises ValueError (one clear line) for: a non-empty `out` without `resume` or
   `overwrite`; `resume` without a checkpoint; `resume` with a config that differs in a
-  field other than `run.total_steps` (all differing fields named).
+  field other than `run.total_steps` (all differing fields named). `defaults` (shaped
+  like `meta`): the current code's default of each field, so a run stored before a
+  field existed resumes when that field is requested at its default.
   """
   meta = json.loads(json.dumps(meta))  # tuples become lists, as in the stored file
+  defaults = json.loads(json.dumps(defaults)) if defaults is not None else None
   if resume and overwrite:
     raise ValueError("--resume and --overwrite exclude each other")
   path = os.path.join(out, "config.json")
@@ -83,7 +94,7 @@ def prepare(out: str, meta: dict[str, Any], *, resume: bool, overwrite: bool) ->
     with open(path) as f:
       stored = json.load(f)
     free = lambda m: {**m, "run": {k: v for k, v in m["run"].items() if k not in RESUME_FREE}}
-    diff = _diff(free(stored), free(meta))
+    diff = _diff(free(stored), free(meta), "", defaults)
     if diff:
       raise ValueError(f"--resume with a config that differs from the stored run in {out}: "
                        f"{'; '.join(diff)}. Only run.total_steps may change; use another "

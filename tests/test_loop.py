@@ -16,7 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from sgawp_jax import algos, loop, train_cli
+from sgawp_jax import algos, loop, rundir, train_cli
 from sgawp_jax.config import (BufferConfig, LearnerConfig, RunConfig, SGAWPConfig,
                               ThresholdConfig)
 from sgawp_jax.testing import PointMassEnv
@@ -249,3 +249,26 @@ def test_eval_command_reloads_a_checkpoint(trainer, tmp_path):
     assert math.isfinite(res["mean"][k])
   with pytest.raises(ValueError, match="no checkpoint at step 5"):
     train_cli.evaluate_run(out, episodes=3, step=5)
+
+
+def test_resume_accepts_a_field_added_since_at_its_default(tmp_path):
+  """A run stored before a config field existed resumes when the field is requested at
+  the current default (the behaviour from before it); any other value is a difference."""
+  out = tmp_path / "old"
+  (out / "checkpoints" / "16").mkdir(parents=True)
+  run = {"total_steps": 32, "seed": 0}
+  stored = {"algo": "x", "config": {"a": 1, "sub": {"b": 2}}, "run": run}
+  (out / "config.json").write_text(json.dumps(stored))
+  defaults = {"config": {"a": 0, "new": False, "sub": {"b": 0, "new_b": 0.5}}}
+  want = {"algo": "x", "config": {"a": 1, "new": False, "sub": {"b": 2, "new_b": 0.5}},
+          "run": {**run, "total_steps": 64}}
+  rundir.prepare(str(out), want, resume=True, overwrite=False, defaults=defaults)
+  assert json.loads((out / "config.json").read_text()) == want
+  (out / "config.json").write_text(json.dumps(stored))
+  bad = {**want, "config": {**want["config"], "new": True,
+                            "sub": {"b": 2, "new_b": 0.7}}}
+  with pytest.raises(ValueError, match=r"config.new \(stored None, requested True\); "
+                                       r"config.sub.new_b"):
+    rundir.prepare(str(out), bad, resume=True, overwrite=False, defaults=defaults)
+  with pytest.raises(ValueError, match="config.new"):  # without defaults: as before
+    rundir.prepare(str(out), want, resume=True, overwrite=False)
