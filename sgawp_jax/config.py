@@ -316,7 +316,8 @@ def guided_config() -> SGAWPConfig:
   """Issue 11, fourth session: `safe_config()` plus two changes that let the safety policy
   do the task (PointGoal1, 3 seeds x 256k: safety ER 21.8 at ESC 50.9 over the last three
   evaluations, against `safe`'s -0.71 / 21.5 and `paper`'s 0.36 / 60.4; at 1e6 20.7 / 39.4,
-  lambda still rising: over the limit of 25; BENCHMARKS.md):
+  lambda still rising: over the limit of 25; resumed to 1.26e6 the reward falls to ~7-10
+  as lambda passes ~5.5; BENCHMARKS.md):
 
   - `safety_deterministic=True`: the safety envs run the evaluated (deterministic) policy,
     so the episodes that drive lambda are the evaluated policy's; the task policy explores;
