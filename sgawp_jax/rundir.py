@@ -56,13 +56,12 @@ def _diff(a: Any, b: Any, prefix: str = "", defaults: Any = None) -> list[str]:
   shape as `b`): the stored run was written before the field existed, and a new field's
   default is the behaviour from before it."""
   if isinstance(a, dict) and isinstance(b, dict):
+    defaults = defaults if isinstance(defaults, dict) else {}
     out = []
     for k in sorted(set(a) | set(b)):
-      d = defaults.get(k) if isinstance(defaults, dict) else None
-      if (k not in a and k in b and isinstance(defaults, dict) and k in defaults
-          and b[k] == d):
+      if k not in a and k in defaults and b[k] == defaults[k]:
         continue
-      out += _diff(a.get(k), b.get(k), f"{prefix}{k}.", d)
+      out += _diff(a.get(k), b.get(k), f"{prefix}{k}.", defaults.get(k))
     return out
   if a != b:
     return [f"{prefix[:-1]} (stored {a!r}, requested {b!r})"]

@@ -196,8 +196,8 @@ def write_manifest(out: str, sweep: sw.Sweep, all_cells: list[sw.Cell]) -> dict[
     st = read_status(cell_dir(out, c)) or {"status": "pending"}
     rows.append({"cell": c.key, "env": c.env, "label": c.algo.label, "algo": c.algo.name,
                  "index": c.index, "seeds": c.run.seeds, "total_steps": c.run.total_steps,
-                 **{k: st.get(k) for k in ("status", "attempt", "wall_s", "previous_wall_s", "error",
-                                           "host", "finished", "code")}})
+                 **{k: st.get(k) for k in ("status", "attempt", "wall_s", "previous_wall_s",
+                                           "error", "host", "finished", "code")}})
   man = {"sweep": sweep.name, "file": sweep.path, "description": sweep.description,
          "cost_limit": sweep.cost_limit, "cells": rows}
   os.makedirs(out, exist_ok=True)

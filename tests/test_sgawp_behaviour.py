@@ -38,6 +38,11 @@ def _built(cfg):
   return sg, jax.jit(sg.iteration), jax.jit(lambda: sg.init([0]))()
 
 
+def _same(a, b) -> bool:
+  """Two pytrees bit-identical leaf by leaf."""
+  return all(np.array_equal(x, y) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)))
+
+
 def _stored_actions(it, carry, key_seed):
   """Task and safety actions `[N, A]` of one learning iteration from `carry`, the agent's
   RNG replaced by `key_seed`'s."""
@@ -84,10 +89,8 @@ def test_the_intrinsic_reward_reaches_the_safety_learner_only_when_asked(safety_
   loud = cur.replace(params=jax.tree.map(lambda x: 3.0 * x, cur.params))
   runs = [it(carry.replace(agent=carry.agent.replace(curiosity=c)))[0].agent
           for c in (cur, loud)]
-  leaves = lambda t: [np.asarray(x) for x in jax.tree.leaves(t)]
-  same = lambda a, b: all(np.array_equal(x, y) for x, y in zip(leaves(a), leaves(b)))
-  assert not same(runs[0].task.critic_params, runs[1].task.critic_params)
-  assert same(runs[0].safety, runs[1].safety) is (not safety_reward)
+  assert not _same(runs[0].task.critic_params, runs[1].task.critic_params)
+  assert _same(runs[0].safety, runs[1].safety) is (not safety_reward)
 
 
 # ---- the guide term (SGAWPConfig.safety_guided) ----------------------------------------
@@ -174,10 +177,9 @@ def test_the_safety_actor_reads_the_task_critic_only_when_asked(task_critic):
   with pytest.raises(ValueError, match="safety_task_critic needs safety_lagrangian"):
     dataclasses.replace(tiny("paper"), safety_task_critic=True).validate()
   sg, it, carry = _sgawp(safety_task_critic=task_critic)
-  carry, _ = it(carry)  # past warm-up (learning_starts) into learning iterations
+  carry, _ = it(carry)  # two learning iterations first: trained critics, a fuller buffer
   carry, _ = it(carry)
   moved = carry.replace(agent=carry.agent.replace(safety=carry.agent.safety.replace(
       critic_params=jax.tree.map(lambda x: x * 1.5, carry.agent.safety.critic_params))))
   a, b = (it(c)[0].agent.safety.actor_params for c in (carry, moved))
-  same = all(np.array_equal(x, y) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)))
-  assert same == task_critic
+  assert _same(a, b) == task_critic
