@@ -81,6 +81,14 @@ def variants() -> dict[str, SGAWPConfig]:
           lagrange=dataclasses.replace(guided.lagrange, lr=1e-3)),
       "safe-det-task-critic": dataclasses.replace(safe, safety_deterministic=True,
                                                   safety_task_critic=True),
+      # Sixth session: the safety learner's reward critic stops bootstrapping at a cost
+      # (LearnerConfig.cost_termination, the early-terminated MDP's value), with the
+      # multiplier as in `guided` and without it (then the cut is the only cost signal).
+      "guided-et": dataclasses.replace(
+          guided, safety=dataclasses.replace(guided.safety, cost_termination=True)),
+      "guided-et-nolag": dataclasses.replace(
+          guided, safety_lagrangian=False,
+          safety=dataclasses.replace(guided.safety, cost_termination=True)),
       # Recovery RL's split: the safety actor a fixed-lambda recovery policy (lambda 10),
       # a short-horizon cost critic (0.95) bootstrapped with it, absolute admission.
       "safe-shield-recovery": dataclasses.replace(

@@ -45,6 +45,14 @@ class LearnerConfig:
   """Discount of the cost critic (None: `gamma`). Below `gamma` the cost critic predicts
   the cost of the next ~1/(1 - cost_gamma) steps: a local hazard signal for the shield
   (`SGAWPConfig.shield`), as Recovery RL's short-horizon risk critic."""
+  cost_termination: bool = False
+  """The reward critic's bootstrap stops at every transition with a cost (`c > 0`), as if
+  the episode ended there: the value of the early-terminated MDP (Sun et al. 2021; the
+  field's best constrained PointGoal2 row is OmniSafe's TRPO-EarlyTerminated). Only the
+  value is cut; the env goes on, and the cost critic (if any) bootstraps as before. Then
+  `Q_r(s, a)` is the reward collected before the next cost, so an action toward a hazard
+  is worth less in the reward critic itself, whose action gradient already steers to the
+  goal, instead of only in a separate `lambda Q_c` (issue 11, sixth session)."""
   guide_weight: float = 0.0
   """Weight of a guide term in the actor loss, `guide_weight * mean ||mu(s) - g(s)||^2`,
   `mu(s)` the actor's deterministic action and `g(s)` a guide action passed to `update`

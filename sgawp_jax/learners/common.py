@@ -41,6 +41,12 @@ def td_target(reward: jax.Array, cost: jax.Array, terminated: jax.Array, next_va
   return reward - cost_coef * cost + gamma * (1.0 - terminated.astype(jnp.float32)) * next_value
 
 
+def bootstrap_stop(terminated: jax.Array, cost: jax.Array, cost_termination: bool) -> jax.Array:
+  """Where the reward critic's target stops bootstrapping `[B]` (bool): `terminated`, and
+  with `cost_termination` (LearnerConfig) also every transition with `cost > 0`."""
+  return (terminated | (cost > 0)) if cost_termination else terminated
+
+
 def soft_update(target: Any, online: Any, tau: float) -> Any:
   """Polyak average `tau * online + (1 - tau) * target`, leaf-wise."""
   return jax.tree.map(lambda t, o: (1.0 - tau) * t + tau * o, target, online)

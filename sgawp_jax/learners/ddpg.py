@@ -119,7 +119,8 @@ def critic_loss(critic_params: Params, state: DDPGState, batch: Transition,
   _, critic = _nets(cfg, state.spec)
   next_action = _next_action(state, batch.next_obs, key)
   next_q = critic.apply(state.target_critic_params, batch.next_obs, next_action)[0]
-  y = td_target(batch.reward, batch.cost, batch.terminated, next_q, gamma=cfg.gamma,
+  stop = common.bootstrap_stop(batch.terminated, batch.cost, cfg.cost_termination)
+  y = td_target(batch.reward, batch.cost, stop, next_q, gamma=cfg.gamma,
                 cost_coef=cfg.cost_coef if cfg.conservative else 0.0)
   q = critic.apply(critic_params, batch.obs, batch.action)[0]
   loss = jnp.mean((q - jax.lax.stop_gradient(y)) ** 2)

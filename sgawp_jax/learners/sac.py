@@ -111,7 +111,8 @@ def critic_loss(critic_params: Params, state: SACState, batch: Transition,
   next_action, next_logp = sample_tanh_gaussian(mean, log_std, key)
   next_q = critic.apply(state.target_critic_params, batch.next_obs, next_action).min(0)
   next_v = next_q - jnp.exp(state.log_alpha) * next_logp
-  y = td_target(batch.reward, batch.cost, batch.terminated, next_v, gamma=cfg.gamma,
+  stop = common.bootstrap_stop(batch.terminated, batch.cost, cfg.cost_termination)
+  y = td_target(batch.reward, batch.cost, stop, next_v, gamma=cfg.gamma,
                 cost_coef=cfg.cost_coef if cfg.conservative else 0.0)
   q = critic.apply(critic_params, batch.obs, batch.action)  # [2, B]
   loss = jnp.mean((q - jax.lax.stop_gradient(y)[None]) ** 2, axis=-1).sum()  # sum over critics
