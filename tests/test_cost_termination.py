@@ -10,7 +10,9 @@ from sgawp_jax.buffer import Transition
 from sgawp_jax.config import LearnerConfig
 from sgawp_jax.learners import Spec, common, ddpg, sac
 
+
 LEARNERS = {"sac": sac, "ddpg": ddpg}
+
 
 def _batch(cost: jax.Array, terminated: jax.Array | None = None) -> Transition:
   n = cost.shape[0]
@@ -21,6 +23,7 @@ def _batch(cost: jax.Array, terminated: jax.Array | None = None) -> Transition:
                     terminated=jnp.zeros(n, bool) if terminated is None else terminated,
                     truncated=jnp.zeros(n, bool), policy=jnp.zeros(n, jnp.int8))
 
+
 @pytest.mark.parametrize("jit", [True, False])
 def test_bootstrap_stops_at_termination_and_at_a_cost_only_with_the_flag(jit):
   stop = jax.jit(common.bootstrap_stop, static_argnums=2) if jit else common.bootstrap_stop
@@ -29,12 +32,14 @@ def test_bootstrap_stops_at_termination_and_at_a_cost_only_with_the_flag(jit):
   np.testing.assert_array_equal(stop(term, cost, False), [False, True, False, True])
   np.testing.assert_array_equal(stop(term, cost, True), [False, True, True, True])
 
+
 def _state(algo: str, flag: bool, cost_critic: bool = False):
   cfg = LearnerConfig(algo=algo, hidden=(8,), cost_termination=flag)
   st = LEARNERS[algo].init(jax.random.PRNGKey(0), Spec(4, 2), cfg, cost_critic=cost_critic)
   # Target critics far from 0, so a bootstrap that is (not) cut shows in the target.
   return st.replace(target_critic_params=jax.tree.map(lambda x: x + 0.3,
                                                       st.target_critic_params))
+
 
 @pytest.mark.parametrize("algo", ["sac", "ddpg"])
 def test_the_flag_is_a_termination_at_every_costly_transition(algo):
@@ -51,6 +56,7 @@ def test_the_flag_is_a_termination_at_every_costly_transition(algo):
                              float(all_cost.reward.mean()), rtol=1e-6, atol=1e-7)
   assert abs(float(mod.critic_loss(off.critic_params, off, all_cost, key)[1]["target"])
              - float(all_cost.reward.mean())) > 0.05
+
 
 @pytest.mark.parametrize("algo", ["sac", "ddpg"])
 def test_the_cost_critic_and_a_cost_free_batch_are_unchanged(algo):
