@@ -89,6 +89,13 @@ def variants() -> dict[str, SGAWPConfig]:
       "guided-et-nolag": dataclasses.replace(
           guided, safety_lagrangian=False,
           safety=dataclasses.replace(guided.safety, cost_termination=True)),
+      # ... and with the guide weaker (0.05) or absent, since with the cut the reward
+      # critic's values are ~3x smaller (batch mean 0.35 against 1.2) and the guide's pull
+      # on the actor ~3x stronger beside them.
+      **{f"det-et-nolag-guide{w:g}": dataclasses.replace(
+          guided, safety_lagrangian=False, safety_guided=w > 0,
+          safety=dataclasses.replace(guided.safety, cost_termination=True, guide_weight=w))
+         for w in (0.0, 0.05)},
       # Recovery RL's split: the safety actor a fixed-lambda recovery policy (lambda 10),
       # a short-horizon cost critic (0.95) bootstrapped with it, absolute admission.
       "safe-shield-recovery": dataclasses.replace(
