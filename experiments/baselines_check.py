@@ -13,7 +13,8 @@ drives an optional learning-rate schedule); our PPO stops the epochs at KL 0.02.
 
 `lag`: PPO-Lag and SAC-Lag (3 seeds each, cost limit 25) on PointGoal1, with OmniSafe's
 published PointGoal1 figures drawn beside them for reference (PPO-Lag 12.96 / 25.8 after
-1e7 steps; SAC-Lag 21.45 / 19.2 after 3e6).
+1e7 steps; SAC-Lag 21.45 / 19.2 after 3e6). `--lambda-lr X` sets the multiplier's Adam lr
+(default: each config's own), and the run directories and curve names then carry it.
 
 Both write `<out>/<part>/...` run directories, `<out>/<part>.csv` (the curves) and
 `<out>/<part>.png`. `plot --csv A.csv B.csv --png OUT.png` redraws one figure from the
@@ -38,15 +39,19 @@ OMNISAFE_POINTGOAL1 = {"ppo-lag": (12.96, 25.80, "1e7"), "sac-lag": (21.45, 19.1
 
 
 def _ours(algo: str, total: int, seeds: int, out: str, eval_every: int,
-          **overrides) -> list[dict]:
+          lambda_lr: float | None = None, **overrides) -> list[dict]:
   spec = algos.get(algo)
   cfg = dataclasses.replace(spec.default(), **overrides) if overrides else spec.default()
+  name, sub = algo, algo
+  if lambda_lr is not None:
+    cfg = dataclasses.replace(cfg, lagrange=dataclasses.replace(cfg.lagrange, lr=lambda_lr))
+    name, sub = f"{algo} (lambda lr {lambda_lr:g})", f"{algo}_lr{lambda_lr:g}"
   run = RunConfig(env="PointGoal1", seeds=seeds, total_steps=total, log_every=16_000,
                   eval_every=eval_every, checkpoint_every=eval_every * 4, eval_episodes=20)
   t = time.time()
-  rows = loop.train(run, algo, cfg, out=os.path.join(out, algo), overwrite=True)
+  rows = loop.train(run, algo, cfg, out=os.path.join(out, sub), overwrite=True)
   wall = time.time() - t
-  return [{"impl": f"sgawp-jax {algo}", "step": r["step"], "seed": r["seed"],
+  return [{"impl": f"sgawp-jax {name}", "step": r["step"], "seed": r["seed"],
            "eval_reward": r["eval_reward"], "eval_cost": r["eval_cost"], "wall_s": wall}
           for r in rows if math.isfinite(r["eval_reward"])]
 
@@ -128,6 +133,8 @@ def main() -> None:
   p.add_argument("--brax-seeds", type=int, default=1)
   p.add_argument("--algos", nargs="+", default=["ppo-lag", "sac-lag"])
   p.add_argument("--out", default="runs/check")
+  p.add_argument("--lambda-lr", type=float, default=None,
+                 help="lag: the multiplier's Adam lr (default: each algorithm's own)")
   a = p.parse_args()
   if a.part == "plot":
     if not a.csv or not a.png:
@@ -157,7 +164,8 @@ def main() -> None:
     _plot(rows, os.path.join(a.out, "brax.png"), title)
   else:
     for algo in a.algos:
-      rows += _ours(algo, a.total_steps, a.seeds, os.path.join(a.out, a.part), 64_000)
+      rows += _ours(algo, a.total_steps, a.seeds, os.path.join(a.out, a.part), 64_000,
+                    a.lambda_lr)
       _write(rows, csv_path)
       _plot(rows, os.path.join(a.out, "lag.png"),
             f"Lagrangian baselines on PointGoal1, {a.seeds} seeds, 20 eval episodes each",
