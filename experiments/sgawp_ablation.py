@@ -90,12 +90,18 @@ def variants() -> dict[str, SGAWPConfig]:
           guided, safety_lagrangian=False,
           safety=dataclasses.replace(guided.safety, cost_termination=True)),
       # ... and with the guide weaker (0.05) or absent, since with the cut the reward
-      # critic's values are ~3x smaller (batch mean 0.35 against 1.2) and the guide's pull
-      # on the actor ~3x stronger beside them.
+      # critic's values are 2-6x smaller (batch means 0.17-0.40 against 0.85-1.13) and
+      # the guide's pull on the actor that much stronger beside them.
       **{f"det-et-nolag-guide{w:g}": dataclasses.replace(
           guided, safety_lagrangian=False, safety_guided=w > 0,
           safety=dataclasses.replace(guided.safety, cost_termination=True, guide_weight=w))
          for w in (0.0, 0.05)},
+      # `guided` with twice the updates per iteration and twice lambda's lr: lambda then
+      # follows the 1e6 guided run's path per gradient update, in half the env steps; if
+      # the critics (not the data) are what held the cost up, it should look like that
+      # run's end by 512k.
+      "guided-utd8-lam4e-4": dataclasses.replace(
+          guided, updates_per_iter=8, lagrange=dataclasses.replace(guided.lagrange, lr=4e-4)),
       # Recovery RL's split: the safety actor a fixed-lambda recovery policy (lambda 10),
       # a short-horizon cost critic (0.95) bootstrapped with it, absolute admission.
       "safe-shield-recovery": dataclasses.replace(

@@ -52,7 +52,9 @@ class LearnerConfig:
   value is cut; the env goes on, and the cost critic (if any) bootstraps as before. Then
   `Q_r(s, a)` is the reward collected before the next cost, so an action toward a hazard
   is worth less in the reward critic itself, whose action gradient already steers to the
-  goal, instead of only in a separate `lambda Q_c` (issue 11, sixth session)."""
+  goal, instead of only in a separate `lambda Q_c` (issue 11, sixth session). Measured in
+  SGAWP's safety learner on PointGoal1 (BENCHMARKS, sixth session): no cost reduction,
+  with or without the multiplier and the guide, so it is off in every preset."""
   guide_weight: float = 0.0
   """Weight of a guide term in the actor loss, `guide_weight * mean ||mu(s) - g(s)||^2`,
   `mu(s)` the actor's deterministic action and `g(s)` a guide action passed to `update`
