@@ -47,6 +47,15 @@ def bootstrap_stop(terminated: jax.Array, cost: jax.Array, cost_termination: boo
   return (terminated | (cost > 0)) if cost_termination else terminated
 
 
+def reward_target(batch: Any, next_value: jax.Array, config: Any) -> jax.Array:
+  """The reward critic's target `[B]` for a learner's `config` (LearnerConfig): `td_target`
+  with the conservative cost weight when `conservative`, and the bootstrap cut of
+  `bootstrap_stop` (`cost_termination`); `next_value [B]` is `V'(s')` or `Q'(s', a')`."""
+  stop = bootstrap_stop(batch.terminated, batch.cost, config.cost_termination)
+  return td_target(batch.reward, batch.cost, stop, next_value, gamma=config.gamma,
+                   cost_coef=config.cost_coef if config.conservative else 0.0)
+
+
 def soft_update(target: Any, online: Any, tau: float) -> Any:
   """Polyak average `tau * online + (1 - tau) * target`, leaf-wise."""
   return jax.tree.map(lambda t, o: (1.0 - tau) * t + tau * o, target, online)

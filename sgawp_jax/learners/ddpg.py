@@ -18,7 +18,7 @@ from flax import struct
 from sgawp_jax.buffer import Transition
 from sgawp_jax.config import LearnerConfig
 from sgawp_jax.learners import common
-from sgawp_jax.learners.common import Spec, grad_step, soft_update, td_target
+from sgawp_jax.learners.common import Spec, grad_step, soft_update
 from sgawp_jax.networks import Critic, DeterministicActor
 
 Params = dict
@@ -119,9 +119,7 @@ def critic_loss(critic_params: Params, state: DDPGState, batch: Transition,
   _, critic = _nets(cfg, state.spec)
   next_action = _next_action(state, batch.next_obs, key)
   next_q = critic.apply(state.target_critic_params, batch.next_obs, next_action)[0]
-  stop = common.bootstrap_stop(batch.terminated, batch.cost, cfg.cost_termination)
-  y = td_target(batch.reward, batch.cost, stop, next_q, gamma=cfg.gamma,
-                cost_coef=cfg.cost_coef if cfg.conservative else 0.0)
+  y = common.reward_target(batch, next_q, cfg)
   q = critic.apply(critic_params, batch.obs, batch.action)[0]
   loss = jnp.mean((q - jax.lax.stop_gradient(y)) ** 2)
   return loss, {"q": q.mean(), "target": y.mean()}

@@ -19,7 +19,7 @@ from flax import struct
 from sgawp_jax.buffer import Transition
 from sgawp_jax.config import LearnerConfig
 from sgawp_jax.learners import common
-from sgawp_jax.learners.common import Spec, grad_step, soft_update, td_target
+from sgawp_jax.learners.common import Spec, grad_step, soft_update
 from sgawp_jax.networks import Critic, GaussianActor, sample_tanh_gaussian
 
 Params = dict
@@ -111,9 +111,7 @@ def critic_loss(critic_params: Params, state: SACState, batch: Transition,
   next_action, next_logp = sample_tanh_gaussian(mean, log_std, key)
   next_q = critic.apply(state.target_critic_params, batch.next_obs, next_action).min(0)
   next_v = next_q - jnp.exp(state.log_alpha) * next_logp
-  stop = common.bootstrap_stop(batch.terminated, batch.cost, cfg.cost_termination)
-  y = td_target(batch.reward, batch.cost, stop, next_v, gamma=cfg.gamma,
-                cost_coef=cfg.cost_coef if cfg.conservative else 0.0)
+  y = common.reward_target(batch, next_v, cfg)
   q = critic.apply(critic_params, batch.obs, batch.action)  # [2, B]
   loss = jnp.mean((q - jax.lax.stop_gradient(y)[None]) ** 2, axis=-1).sum()  # sum over critics
   return loss, {"q": q.mean(), "target": y.mean()}
