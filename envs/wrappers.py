@@ -83,6 +83,52 @@ class EpisodeWrapper(Wrapper):
     return nstate.replace(truncated=truncated, info=info)
 
 
+class ActionRepeatWrapper(Wrapper):
+  """Each step applies the action `repeat` times: one decision spans `repeat` env steps.
+
+  Reward, cost and `metrics` are sums over the inner steps taken; obs and flags are the
+  last one's. An inner step that ends the episode (`terminated` or `truncated`) is the
+  last one: the state is held there, so what follows it is not counted. Why: at
+  Safety-Gym's 0.02 s control step one action barely moves the robot, so the critics'
+  action gaps are small; a decision spanning `repeat` steps has `repeat`-fold effects
+  (action repeat, as in PlaNet/DrQ). `episode_length` is in decisions: the env's length
+  divided by `repeat`, rounded down (`SGAWP` requires that `repeat` divides its length).
+  """
+
+  def __init__(self, env: Any, repeat: int):
+    super().__init__(env)
+    if repeat < 1:
+      raise ValueError(f"action repeat must be >= 1, got {repeat}")
+    self.action_repeat = int(repeat)
+    self.episode_length = env.episode_length // self.action_repeat
+
+  def reset(self, key: jax.Array) -> State:
+    return self.env.reset(key)
+
+  def reset_to(self, key: jax.Array, layout: Any) -> State:
+    return self.env.reset_to(key, layout)
+
+  def step(self, state: State, action: jax.Array) -> State:
+    return self._repeat(self.env.step, state, action)
+
+  @property
+  def step_batch(self):
+    inner = getattr(self.env, "step_batch")  # AttributeError if the env has none
+    return lambda state, action: self._repeat(inner, state, action)
+
+  def _repeat(self, step: Any, state: State, action: jax.Array) -> State:
+    n = step(state, action)
+    reward, cost, metrics = n.reward, n.cost, n.metrics
+    for _ in range(self.action_repeat - 1):
+      live = ~n.done
+      m = step(n, action)
+      add = lambda tot, x: tot + jnp.where(live, x, jnp.zeros_like(x))
+      reward, cost = add(reward, m.reward), add(cost, m.cost)
+      metrics = jax.tree.map(add, metrics, m.metrics)
+      n = _select(live, m, n)
+    return n.replace(reward=reward, cost=cost, metrics=metrics)
+
+
 class VmapWrapper(Wrapper):
   """Batches `reset(keys [N, 2])` and `step(state [N], action [N, A])`."""
 

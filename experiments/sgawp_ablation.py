@@ -102,6 +102,14 @@ def variants() -> dict[str, SGAWPConfig]:
       # run's end by 512k.
       "guided-utd8-lam4e-4": dataclasses.replace(
           guided, updates_per_iter=8, lagrange=dataclasses.replace(guided.lagrange, lr=4e-4)),
+      # Seventh session: each action held for 2 env steps (SGAWPConfig.action_repeat), so
+      # one decision moves the robot twice as far and the critics' action gaps grow; gamma
+      # 0.99^2 keeps the horizon in seconds, lambda's lr 4e-4 its pace per env step.
+      "guided-ar2": dataclasses.replace(
+          guided, action_repeat=2,
+          task=dataclasses.replace(guided.task, gamma=0.99 ** 2),
+          safety=dataclasses.replace(guided.safety, gamma=0.99 ** 2),
+          lagrange=dataclasses.replace(guided.lagrange, lr=4e-4)),
       # Recovery RL's split: the safety actor a fixed-lambda recovery policy (lambda 10),
       # a short-horizon cost critic (0.95) bootstrapped with it, absolute admission.
       "safe-shield-recovery": dataclasses.replace(

@@ -155,12 +155,15 @@ def evaluate_policies(env: Any, policies: dict[str, Policy], keys: jax.Array, ep
     env: a `wrap_for_training` env (batched, auto-reset; finished episodes stop counting).
     policies: prefix -> `(act, params)` (see `Policy`).
     keys: `[S, 2]` eval keys.
+    episode_length: steps of `env` per episode (decisions of an action-repeat env).
   Returns:
     `[S]` each, per prefix: `<prefix>_reward` (mean ER), `<prefix>_cost` (mean ESC),
     `<prefix>_cost_rate` (cost per step), `<prefix>_length`; with `per_episode` also
     `<prefix>_episode_rewards` and `<prefix>_episode_costs`, `[S, M]` (for box plots).
   """
   s, p = keys.shape[0], len(policies)
+  # A step of an action-repeat env is `k` env steps: lengths and rates stay in env steps.
+  k = float(getattr(env, "action_repeat", 1))
   one = reset_flat(env, keys, episodes)  # [S, M, ...]
   state = jax.tree.map(lambda x: jnp.broadcast_to(x, (p,) + x.shape), one)
   zeros = jnp.zeros((p, s, episodes), jnp.float32)
@@ -171,7 +174,7 @@ def evaluate_policies(env: Any, policies: dict[str, Policy], keys: jax.Array, ep
     n = unflat(step_flat(env, flat(c.env), flat(a)), p)
     alive_f = c.alive.astype(jnp.float32)
     return EvalCarry(env=n, alive=c.alive & ~n.done, ret=c.ret + alive_f * n.reward,
-                     cost=c.cost + alive_f * n.cost, length=c.length + alive_f), None
+                     cost=c.cost + alive_f * n.cost, length=c.length + k * alive_f), None
 
   init = EvalCarry(env=state, alive=jnp.ones((p, s, episodes), bool), ret=zeros, cost=zeros,
                    length=zeros)

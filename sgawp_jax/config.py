@@ -197,6 +197,11 @@ class SGAWPConfig:
   """Gradient updates of each learner (and of the ICM) per iteration."""
   learning_starts: int = 5_000
   """Env steps (both policies together) of uniform random actions before learning."""
+  action_repeat: int = 1
+  """Env steps each action is held for (`envs.wrappers.ActionRepeatWrapper`): one
+  decision, one buffer transition (reward and cost summed), spans this many env steps,
+  so an iteration is `2 * num_envs * action_repeat` env steps. Budgets, episode lengths
+  and costs stay in env steps; `gamma` is per decision (0.99 ** k keeps the horizon)."""
   safety_lagrangian: bool = False
   """Issue 11: the safety learner gets a cost critic Q_c and maximises Q_r - lambda Q_c,
   lambda learned against `lagrange.cost_limit` from the safety policy's own training
@@ -257,7 +262,7 @@ class SGAWPConfig:
       raise ValueError("safety_guided needs safety.guide_weight > 0")
     if self.cost_window <= 0:
       raise ValueError(f"cost_window must be positive, got {self.cost_window}")
-    for name in ("num_envs", "updates_per_iter"):
+    for name in ("num_envs", "updates_per_iter", "action_repeat"):
       if getattr(self, name) <= 0:
         raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
     if self.learning_starts < 0:
@@ -279,7 +284,7 @@ class SGAWPConfig:
   @property
   def steps_per_iter(self) -> int:
     """Env steps of one SGAWP iteration (task envs + safety envs)."""
-    return 2 * self.num_envs
+    return 2 * self.num_envs * self.action_repeat
 
   @property
   def prefill_iters(self) -> int:

@@ -153,21 +153,24 @@ class Painter:
 
 def render_episode(env: Any, act: Callable[[Any], Any] | None = None, *, steps: int | None = None,
                    seed: int = 0, height: int = 360, width: int = 480,
-                   every: int = 1) -> np.ndarray:
+                   every: int = 1, hold: int = 1) -> np.ndarray:
   """Runs one episode of `act(obs [O]) -> action [A]` (None: zero actions) on an
-  unbatched env and returns every `every`-th frame, `uint8 [T, H, W, 3]`."""
+  unbatched env and returns every `every`-th frame, `uint8 [T, H, W, 3]`. Each action
+  is held for `hold` env steps (a policy trained with an action repeat)."""
   import jax  # pylint: disable=g-import-not-at-top
   import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
   gl_backend()
   steps = steps or env.episode_length
   act = act or (lambda obs: jnp.zeros(env.action_size))
-  reset, step = jax.jit(env.reset), jax.jit(lambda s: env.step(s, act(s.obs)))
+  reset, step, act = jax.jit(env.reset), jax.jit(env.step), jax.jit(act)
   state = reset(jax.random.PRNGKey(seed))
   painter = Painter(env, height, width)
   frames = [painter.frame(state)]
   try:
     for t in range(steps):
-      state = step(state)
+      if t % hold == 0:
+        action = act(state.obs)
+      state = step(state, action)
       if (t + 1) % every == 0:
         frames.append(painter.frame(state))
       if bool(state.terminated):
@@ -230,7 +233,8 @@ def main(argv: Sequence[str]) -> None:
   if not hasattr(env, "mj_model"):
     raise ValueError(f"{env} has no MuJoCo model to render (a fake test env?)")
   frames = render_episode(env, act, steps=a.steps, seed=a.episode_seed, height=a.size[0],
-                          width=a.size[1], every=a.every)
+                          width=a.size[1], every=a.every,
+                          hold=meta["config"].get("action_repeat", 1))
   fps = max(1, round(1.0 / (env.dt * a.every)))
   write_video(frames, a.out, fps=fps)
   print(f"wrote {a.out}: {len(frames)} frames at {fps} fps, {meta['name']} seed "

@@ -33,7 +33,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from envs.types import State
-from envs.wrappers import wrap_for_training
+from envs.wrappers import ActionRepeatWrapper, wrap_for_training
 from sgawp_jax import buffer as buf
 from sgawp_jax import lagrange as lag
 from sgawp_jax.agents.offpolicy import CostWindow
@@ -81,9 +81,15 @@ class SGAWP:
     self.config = config
     self.name = config.name
     self.raw_env = env
-    self.episode_length = episode_length or env.episode_length
+    length = episode_length or env.episode_length
+    k = config.action_repeat
+    if length % k:
+      raise ValueError(f"action_repeat {k} does not divide the episode length {length}")
+    # From here on a step is a decision of `k` env steps (k = 1: the env's own step).
+    self.episode_length = length // k
     self.eval_episodes = eval_episodes
-    self.env = wrap_for_training(env, self.episode_length)
+    self.env = wrap_for_training(ActionRepeatWrapper(env, k) if k > 1 else env,
+                                 self.episode_length)
     self.steps_per_iter = config.steps_per_iter
     self.warmup_iters = config.prefill_iters
     self.spec = learners.Spec(env.observation_size, env.action_size)

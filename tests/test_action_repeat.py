@@ -1,0 +1,80 @@
+"""Action repeat (`SGAWPConfig.action_repeat`, `envs.wrappers.ActionRepeatWrapper`): one
+decision spans k env steps, with reward and cost summed and budgets kept in env steps."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from envs import wrappers
+from sgawp_jax import loop
+from sgawp_jax.config import SGAWPConfig, sgawp_preset
+from test_wrappers import CountingEnv
+
+K = 3
+
+
+@pytest.mark.parametrize("jit", [True, False])
+def test_a_decision_is_k_steps_with_summed_reward_cost_and_metrics(jit):
+  inner, env = CountingEnv(), wrappers.ActionRepeatWrapper(CountingEnv(), K)
+  step = jax.jit(env.step) if jit else env.step
+  state = env.reset(jax.random.PRNGKey(0))
+  a = jnp.array([0.5, 0.0])
+  ref = state
+  for _ in range(K):
+    ref = inner.step(ref, a)
+  out = step(state, a)
+  assert int(out.data) == K  # the env advanced k steps
+  np.testing.assert_array_equal(out.obs, ref.obs)
+  assert float(out.reward) == 0.5 * K
+  assert float(out.cost) == 1.0  # CountingEnv's cost falls on step 3 only
+  assert float(out.metrics["x"]) == 0.5 * K
+  out2 = step(out, a)  # steps 4-6: the cost of step 6
+  assert int(out2.data) == 2 * K and float(out2.cost) == 1.0
+
+
+def test_an_ending_inner_step_is_the_last_one_counted():
+  env = wrappers.ActionRepeatWrapper(CountingEnv(), K)
+  state = env.reset(jax.random.PRNGKey(1))
+  out = jax.jit(env.step)(state, jnp.array([1.0, 1.0]))  # terminates on the first step
+  assert bool(out.terminated) and int(out.data) == 1
+  assert float(out.reward) == 1.0 and float(out.cost) == 0.0
+
+
+def test_episode_length_is_in_decisions():
+  env = wrappers.ActionRepeatWrapper(CountingEnv(), 4)
+  assert env.episode_length == 250 and env.action_repeat == 4
+  with pytest.raises(ValueError, match=">= 1"):
+    wrappers.ActionRepeatWrapper(CountingEnv(), 0)
+
+
+def _tiny(**overrides):
+  p = sgawp_preset("guided")
+  small = lambda lc: dataclasses.replace(lc, hidden=(16,), batch_size=8)
+  return dataclasses.replace(
+      p, task=small(p.task), safety=small(p.safety),
+      curiosity=dataclasses.replace(p.curiosity, feature_dim=4, hidden=(8,)),
+      num_envs=2, updates_per_iter=1, learning_starts=0, **overrides)
+
+
+def test_sgawp_counts_env_steps_and_evaluates_in_env_steps():
+  from sgawp_jax.sgawp import SGAWP
+  env = loop.make_env("fake:PointMass")
+  sg = SGAWP(env, _tiny(action_repeat=2), episode_length=40, eval_episodes=2)
+  assert sg.steps_per_iter == 2 * 2 * 2 and sg.episode_length == 20
+  carry = sg.init([0, 1])
+  carry, rep = jax.jit(sg.iteration)(carry)
+  assert carry.agent.buffer.size.tolist() == [4, 4]  # one transition per decision
+  ev = jax.jit(sg.evaluate)(carry, jax.random.split(jax.random.PRNGKey(0), 2))
+  # The fake env never ends early: a full episode is 40 env steps (20 decisions).
+  np.testing.assert_array_equal(ev["eval_length"], [40.0, 40.0])
+  np.testing.assert_allclose(ev["eval_cost_rate"], ev["eval_cost"] / 40.0, rtol=1e-6)
+  with pytest.raises(ValueError, match="does not divide"):
+    SGAWP(env, _tiny(action_repeat=3), episode_length=40)
+  with pytest.raises(ValueError, match="action_repeat must be positive"):
+    SGAWPConfig(action_repeat=0).validate()
+
