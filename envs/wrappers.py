@@ -129,6 +129,53 @@ class ActionRepeatWrapper(Wrapper):
     return n.replace(reward=reward, cost=cost, metrics=metrics)
 
 
+class BudgetWrapper(Wrapper):
+  """Saute RL's state augmentation (Sootla et al. 2022): the observation gains, as its
+  last entry, the share of the episode's cost budget still left,
+  `z = max(1 - episode_cost / budget, 0)` (1 at reset), so a policy can condition on it.
+
+  The reward is unchanged here; a learner that wants Saute's objective replaces it on
+  transitions into `z = 0` (`SGAWPConfig.budget_in_state`). `info["budget_left"]` is z.
+  """
+
+  def __init__(self, env: Any, budget: float):
+    super().__init__(env)
+    if budget <= 0:
+      raise ValueError(f"the cost budget must be positive, got {budget}")
+    self.budget = float(budget)
+
+  @property
+  def observation_size(self) -> int:
+    return self.env.observation_size + 1
+
+  @staticmethod
+  def _with(state: State, z: jax.Array) -> State:
+    return state.replace(obs=jnp.concatenate([state.obs, z[..., None]], -1),
+                         info=dict(state.info, budget_left=z))
+
+  def reset(self, key: jax.Array) -> State:
+    state = self.env.reset(key)
+    return self._with(state, jnp.ones_like(state.reward))
+
+  def reset_to(self, key: jax.Array, layout: Any) -> State:
+    state = self.env.reset_to(key, layout)
+    return self._with(state, jnp.ones_like(state.reward))
+
+  def step(self, state: State, action: jax.Array) -> State:
+    return self._step(self.env.step, state, action)
+
+  @property
+  def step_batch(self):
+    inner = getattr(self.env, "step_batch")  # AttributeError if the env has none
+    return lambda state, action: self._step(inner, state, action)
+
+  def _step(self, step: Any, state: State, action: jax.Array) -> State:
+    z = state.info["budget_left"]
+    info = {k: v for k, v in state.info.items() if k != "budget_left"}
+    n = step(state.replace(obs=state.obs[..., :-1], info=info), action)
+    return self._with(n, jnp.maximum(z - n.cost / self.budget, 0.0))
+
+
 class VmapWrapper(Wrapper):
   """Batches `reset(keys [N, 2])` and `step(state [N], action [N, A])`."""
 

@@ -243,6 +243,16 @@ class SGAWPConfig:
   where it does not, unlike the guide's uniform pull. Needs `safety_lagrangian`.
   Measured on PointGoal1 with `guided` (BENCHMARKS, fifth session): no change at either
   lambda pace (lr 2e-4 to 256k, 1e-3 to 352k), so it is off in every preset."""
+  budget_in_state: bool = False
+  """Issue 11, seventh session: Saute RL (Sootla et al. 2022). Every env's observation
+  gains the share of the episode's cost budget left (`envs.wrappers.BudgetWrapper`,
+  budget `lagrange.cost_limit`), and the safety learner's reward on a transition into an
+  exhausted budget is `-budget_penalty` instead of the env's: the constraint becomes part
+  of an unconstrained MDP, with no multiplier to wind up. The task learner keeps the
+  env's reward."""
+  budget_penalty: float = 0.1
+  """The safety learner's reward per step once the budget is spent (the env's reward
+  is ~0.03 per step on PointGoal1, so spending it costs more than any goal earns)."""
   shield: ShieldConfig = field(default_factory=ShieldConfig)
   """The shielded safety policy (off in `paper`); needs `safety_lagrangian` (its cost
   critic) and shares its cost limit and episode window."""
@@ -260,6 +270,8 @@ class SGAWPConfig:
                        "critic the safety actor would just be the task actor")
     if self.safety_guided and self.safety.guide_weight <= 0:
       raise ValueError("safety_guided needs safety.guide_weight > 0")
+    if self.budget_penalty < 0:
+      raise ValueError(f"budget_penalty must be >= 0, got {self.budget_penalty}")
     if self.cost_window <= 0:
       raise ValueError(f"cost_window must be positive, got {self.cost_window}")
     for name in ("num_envs", "updates_per_iter", "action_repeat"):

@@ -232,6 +232,9 @@ def main(argv: Sequence[str]) -> None:
   env = make_env(a.env or meta["run"]["env"])
   if not hasattr(env, "mj_model"):
     raise ValueError(f"{env} has no MuJoCo model to render (a fake test env?)")
+  if meta["config"].get("budget_in_state"):  # the policy reads the budget left
+    from envs.wrappers import BudgetWrapper  # pylint: disable=g-import-not-at-top
+    env = BudgetWrapper(env, meta["config"]["lagrange"]["cost_limit"])
   frames = render_episode(env, act, steps=a.steps, seed=a.episode_seed, height=a.size[0],
                           width=a.size[1], every=a.every,
                           hold=meta["config"].get("action_repeat", 1))

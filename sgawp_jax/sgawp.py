@@ -33,7 +33,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from envs.types import State
-from envs.wrappers import ActionRepeatWrapper, wrap_for_training
+from envs.wrappers import ActionRepeatWrapper, BudgetWrapper, wrap_for_training
 from sgawp_jax import buffer as buf
 from sgawp_jax import lagrange as lag
 from sgawp_jax.agents.offpolicy import CostWindow
@@ -63,6 +63,12 @@ class AgentState:
   shield: shd.ShieldState | None = None
 
 
+def saute_reward(reward: jax.Array, next_obs: jax.Array, penalty: float) -> jax.Array:
+  """Saute's reward `[B]`: `-penalty` on a transition into a spent budget (the last entry
+  of `next_obs [B, O]`, `BudgetWrapper`'s z, is 0), the env's `reward [B]` elsewhere."""
+  return jnp.where(next_obs[:, -1] <= 0, -penalty, reward)
+
+
 @struct.dataclass
 class Carry:
   """The whole training state: `agent` leaves `[S, ...]`, `env` leaves `[S, 2N, ...]`
@@ -80,6 +86,8 @@ class SGAWP:
     config.validate()
     self.config = config
     self.name = config.name
+    # With the budget in the state the policies see its obs: it is the env from here on.
+    env = BudgetWrapper(env, config.lagrange.cost_limit) if config.budget_in_state else env
     self.raw_env = env
     length = episode_length or env.episode_length
     k = config.action_repeat
@@ -183,7 +191,9 @@ class SGAWP:
       # actor's reward term.
       reward_q = ((lambda o, act: self.task_learner.q_value(a.task, o, act))
                   if cfg.safety_task_critic else None)
-      safety, m_s = self.safety_learner.update(a.safety, bs.replace(reward=bs.reward + r_int_s),
+      r_s = (saute_reward(bs.reward, bs.next_obs, cfg.budget_penalty) if cfg.budget_in_state
+             else bs.reward)
+      safety, m_s = self.safety_learner.update(a.safety, bs.replace(reward=r_s + r_int_s),
                                                k_us, lam, guide, reward_q)
       m = {**{f"task/{k}": v for k, v in m_t.items()},
            **{f"safety/{k}": v for k, v in m_s.items()}, **m_icm,

@@ -78,3 +78,58 @@ def test_sgawp_counts_env_steps_and_evaluates_in_env_steps():
   with pytest.raises(ValueError, match="action_repeat must be positive"):
     SGAWPConfig(action_repeat=0).validate()
 
+
+
+# ---- the budget in the state (Saute) ------------------------------------------------------
+
+class SizedCountingEnv(CountingEnv):
+  observation_size = 2
+
+
+def test_budget_left_is_the_last_obs_entry_and_falls_with_cost():
+  env = wrappers.BudgetWrapper(SizedCountingEnv(), budget=2.0)
+  assert env.observation_size == 3
+  state = env.reset(jax.random.PRNGKey(0))
+  assert float(state.obs[-1]) == 1.0 and state.obs.shape == (3,)
+  step = jax.jit(env.step)
+  zs = []
+  for _ in range(7):  # CountingEnv's cost falls on steps 3 and 6
+    state = step(state, jnp.array([0.0, 0.0]))
+    zs.append(float(state.obs[-1]))
+  assert zs == [1.0, 1.0, 0.5, 0.5, 0.5, 0.0, 0.0]  # floored at 0
+  assert int(state.data) == 7 and float(state.obs[1]) == 7.0  # the env's own obs intact
+  with pytest.raises(ValueError, match="positive"):
+    wrappers.BudgetWrapper(CountingEnv(), 0.0)
+
+
+def test_auto_reset_restores_the_budget_and_repeat_spends_it():
+  env = wrappers.wrap_for_training(
+      wrappers.ActionRepeatWrapper(wrappers.BudgetWrapper(CountingEnv(), 1.0), 3), 2)
+  state = env.reset(jax.random.split(jax.random.PRNGKey(0), 2))
+  state = env.step(state, jnp.zeros((2, 2)))  # steps 1-3: the cost of step 3 spends it
+  np.testing.assert_array_equal(state.obs[:, -1], [0.0, 0.0])
+  state = env.step(state, jnp.zeros((2, 2)))  # the end of the 2-decision episode
+  np.testing.assert_array_equal(state.info["final_obs"][:, -1], [0.0, 0.0])
+  np.testing.assert_array_equal(state.obs[:, -1], [1.0, 1.0])  # a fresh budget
+
+
+@pytest.mark.parametrize("jit", [True, False])
+def test_saute_reward_is_the_penalty_only_into_a_spent_budget(jit):
+  from sgawp_jax.sgawp import saute_reward
+  f = jax.jit(saute_reward, static_argnums=2) if jit else saute_reward
+  next_obs = jnp.array([[0.3, 1.0], [0.3, 0.04], [0.3, 0.0], [9.0, 0.0]])
+  np.testing.assert_allclose(f(jnp.array([0.1, -0.2, 0.7, 1.0]), next_obs, 0.5),
+                             [0.1, -0.2, -0.5, -0.5])
+
+
+def test_sgawp_with_the_budget_sees_one_more_obs_entry():
+  from sgawp_jax.sgawp import SGAWP
+  env = loop.make_env("fake:PointMass")
+  cfg = _tiny(budget_in_state=True, budget_penalty=0.5, safety_lagrangian=False)
+  sg = SGAWP(env, cfg, episode_length=40)
+  assert sg.spec.obs_size == env.observation_size + 1
+  carry, _ = jax.jit(sg.iteration)(sg.init([0]))  # acting, storing and learning with z
+  assert carry.env.obs.shape[-1] == env.observation_size + 1
+  np.testing.assert_array_equal(carry.env.obs[..., -1], carry.env.info["budget_left"])
+  with pytest.raises(ValueError, match="budget_penalty"):
+    dataclasses.replace(cfg, budget_penalty=-1.0).validate()
