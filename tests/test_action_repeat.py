@@ -13,6 +13,7 @@ import pytest
 from envs import wrappers
 from sgawp_jax import loop
 from sgawp_jax.config import SGAWPConfig, sgawp_preset
+from conftest import SHORT_EPISODE
 from test_wrappers import CountingEnv
 
 K = 3
@@ -43,6 +44,23 @@ def test_an_ending_inner_step_is_the_last_one_counted():
   out = jax.jit(env.step)(state, jnp.array([1.0, 1.0]))  # terminates on the first step
   assert bool(out.terminated) and int(out.data) == 1
   assert float(out.reward) == 1.0 and float(out.cost) == 0.0
+
+
+def test_real_env_decision_equals_two_env_steps(envcache):
+  """PointGoal0 through the training wrappers: one decision of k = 2 is two env steps."""
+  ref = envcache.wrapped("PointGoal0", SHORT_EPISODE)  # shares the wrappers tests' compile
+  env = wrappers.wrap_for_training(
+      wrappers.ActionRepeatWrapper(envcache.env("PointGoal0"), 2), SHORT_EPISODE // 2)
+  keys = jax.random.split(jax.random.PRNGKey(0), 2)
+  a = jnp.array([[1.0, 0.5], [-0.5, 1.0]])
+  s1 = ref.reset(keys)
+  r1 = ref.step(s1, a)
+  r2 = ref.step(r1, a)
+  out = jax.jit(env.step)(env.reset(keys), a)
+  np.testing.assert_allclose(out.obs, r2.obs, atol=1e-6)
+  np.testing.assert_allclose(out.reward, r1.reward + r2.reward, atol=1e-6)
+  np.testing.assert_array_equal(out.cost, r1.cost + r2.cost)
+  np.testing.assert_array_equal(out.info["steps"], [1, 1])
 
 
 def test_episode_length_is_in_decisions():
