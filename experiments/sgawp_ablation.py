@@ -104,14 +104,14 @@ def variants() -> dict[str, SGAWPConfig]:
           guided, updates_per_iter=8, lagrange=dataclasses.replace(guided.lagrange, lr=4e-4)),
       # Seventh session: each action held for 2 env steps (SGAWPConfig.action_repeat), so
       # one decision moves the robot twice as far and the critics' action gaps grow; gamma
-      # 0.99^k keeps the horizon in seconds, lambda's lr 2e-4 k its pace per env step; k = 4
-      # and a weaker guide (0.1) beside it.
+      # 0.99^k keeps the horizon in seconds, lambda's lr 2e-4 k its pace per env step; with
+      # the guide at 0.3 and at 0.1.
       **{f"guided-ar{k}{'' if w == 0.3 else f'-guide{w:g}'}": dataclasses.replace(
           guided, action_repeat=k,
           task=dataclasses.replace(guided.task, gamma=0.99 ** k),
           safety=dataclasses.replace(guided.safety, gamma=0.99 ** k, guide_weight=w),
           lagrange=dataclasses.replace(guided.lagrange, lr=2e-4 * k))
-         for k, w in ((2, 0.3), (4, 0.3), (2, 0.1))},
+         for k, w in ((2, 0.3), (2, 0.1))},
       # ... and Saute RL (SGAWPConfig.budget_in_state): the budget left in every obs, the
       # safety learner's reward -0.1 per env step once it is spent, no multiplier; with
       # the action repeat of 2 (so -0.2 per decision) and both guide weights.
