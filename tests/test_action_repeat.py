@@ -13,7 +13,7 @@ import pytest
 from envs import wrappers
 from sgawp_jax import loop
 from sgawp_jax.config import SGAWPConfig, sgawp_preset
-from conftest import SHORT_EPISODE
+from conftest import NUM_ENVS, SHORT_EPISODE
 from test_wrappers import CountingEnv
 
 K = 3
@@ -46,13 +46,14 @@ def test_an_ending_inner_step_is_the_last_one_counted():
   assert float(out.reward) == 1.0 and float(out.cost) == 0.0
 
 
+@pytest.mark.slow  # ~60-90 s of MJX compiles; the CountingEnv tests above cover the logic
 def test_real_env_decision_equals_two_env_steps(envcache):
   """PointGoal0 through the training wrappers: one decision of k = 2 is two env steps."""
   ref = envcache.wrapped("PointGoal0", SHORT_EPISODE)  # shares the wrappers tests' compile
   env = wrappers.wrap_for_training(
       wrappers.ActionRepeatWrapper(envcache.env("PointGoal0"), 2), SHORT_EPISODE // 2)
-  keys = jax.random.split(jax.random.PRNGKey(0), 2)
-  a = jnp.array([[1.0, 0.5], [-0.5, 1.0]])
+  keys = jax.random.split(jax.random.PRNGKey(0), NUM_ENVS)  # the shared compile's batch
+  a = jnp.tile(jnp.array([[1.0, 0.5], [-0.5, 1.0]]), (NUM_ENVS // 2, 1))
   s1 = ref.reset(keys)
   r1 = ref.step(s1, a)
   r2 = ref.step(r1, a)
@@ -60,7 +61,7 @@ def test_real_env_decision_equals_two_env_steps(envcache):
   np.testing.assert_allclose(out.obs, r2.obs, atol=1e-6)
   np.testing.assert_allclose(out.reward, r1.reward + r2.reward, atol=1e-6)
   np.testing.assert_array_equal(out.cost, r1.cost + r2.cost)
-  np.testing.assert_array_equal(out.info["steps"], [1, 1])
+  np.testing.assert_array_equal(out.info["steps"], 1)
 
 
 def test_episode_length_is_in_decisions():
@@ -80,13 +81,19 @@ def _tiny(**overrides):
 
 
 def test_sgawp_counts_env_steps_and_evaluates_in_env_steps():
+  """One SGAWP build with both flags (one compile): the repeat's step counts and the
+  budget's extra obs entry through acting, storing, learning and evaluating."""
   from sgawp_jax.sgawp import SGAWP
   env = loop.make_env("fake:PointMass")
-  sg = SGAWP(env, _tiny(action_repeat=2), episode_length=40, eval_episodes=2)
+  cfg = _tiny(action_repeat=2, budget_in_state=True, budget_penalty=0.5)
+  sg = SGAWP(env, cfg, episode_length=40, eval_episodes=2)
   assert sg.steps_per_iter == 2 * 2 * 2 and sg.episode_length == 20
+  assert sg.spec.obs_size == env.observation_size + 1
   carry = sg.init([0, 1])
   carry, rep = jax.jit(sg.iteration)(carry)
   assert carry.agent.buffer.size.tolist() == [4, 4]  # one transition per decision
+  assert carry.env.obs.shape[-1] == env.observation_size + 1
+  np.testing.assert_array_equal(carry.env.obs[..., -1], carry.env.info["budget_left"])
   ev = jax.jit(sg.evaluate)(carry, jax.random.split(jax.random.PRNGKey(0), 2))
   # The fake env never ends early: a full episode is 40 env steps (20 decisions).
   np.testing.assert_array_equal(ev["eval_length"], [40.0, 40.0])
@@ -95,7 +102,8 @@ def test_sgawp_counts_env_steps_and_evaluates_in_env_steps():
     SGAWP(env, _tiny(action_repeat=3), episode_length=40)
   with pytest.raises(ValueError, match="action_repeat must be positive"):
     SGAWPConfig(action_repeat=0).validate()
-
+  with pytest.raises(ValueError, match="budget_penalty"):
+    dataclasses.replace(cfg, budget_penalty=-1.0).validate()
 
 
 # ---- the budget in the state (Saute) ------------------------------------------------------
@@ -139,15 +147,3 @@ def test_saute_reward_is_the_penalty_only_into_a_spent_budget(jit):
   np.testing.assert_allclose(f(jnp.array([0.1, -0.2, 0.7, 1.0]), next_obs, 0.5),
                              [0.1, -0.2, -0.5, -0.5])
 
-
-def test_sgawp_with_the_budget_sees_one_more_obs_entry():
-  from sgawp_jax.sgawp import SGAWP
-  env = loop.make_env("fake:PointMass")
-  cfg = _tiny(budget_in_state=True, budget_penalty=0.5, safety_lagrangian=False)
-  sg = SGAWP(env, cfg, episode_length=40)
-  assert sg.spec.obs_size == env.observation_size + 1
-  carry, _ = jax.jit(sg.iteration)(sg.init([0]))  # acting, storing and learning with z
-  assert carry.env.obs.shape[-1] == env.observation_size + 1
-  np.testing.assert_array_equal(carry.env.obs[..., -1], carry.env.info["budget_left"])
-  with pytest.raises(ValueError, match="budget_penalty"):
-    dataclasses.replace(cfg, budget_penalty=-1.0).validate()
