@@ -37,7 +37,24 @@ class Wrapper:
     return getattr(self.env, "unwrapped", self.env)
 
 
-class EpisodeWrapper(Wrapper):
+class ElementwiseWrapper(Wrapper):
+  """A wrapper whose step is `_step(inner_step, state, action)`, one elementwise rule
+  for the wrapped env's `step` and, where it has one, its batched `step_batch` alike."""
+
+  def _step(self, step: Any, state: State, action: jax.Array) -> State:
+    raise NotImplementedError
+
+  def step(self, state: State, action: jax.Array) -> State:
+    return self._step(self.env.step, state, action)
+
+  @property
+  def step_batch(self):
+    """Batched step of the wrapped env with the same rule (elementwise)."""
+    inner = getattr(self.env, "step_batch")  # AttributeError if the env has none
+    return lambda state, action: self._step(inner, state, action)
+
+
+class EpisodeWrapper(ElementwiseWrapper):
   """Counts steps, truncates at `episode_length` and keeps episode sums of reward and cost.
 
   Adds `info["steps"]` (int32), `info["episode_return"]` and `info["episode_cost"]`
@@ -64,14 +81,8 @@ class EpisodeWrapper(Wrapper):
   def reset_to(self, key: jax.Array, layout: Any) -> State:
     return self._init_info(self.env.reset_to(key, layout))
 
-  def step(self, state: State, action: jax.Array) -> State:
-    return self._count(state, self.env.step(state, action))
-
-  @property
-  def step_batch(self):
-    """Batched step of the wrapped env with the same bookkeeping (elementwise)."""
-    inner = getattr(self.env, "step_batch")  # AttributeError if the env has none
-    return lambda state, action: self._count(state, inner(state, action))
+  def _step(self, step: Any, state: State, action: jax.Array) -> State:
+    return self._count(state, step(state, action))
 
   def _count(self, state: State, nstate: State) -> State:
     info = dict(nstate.info)
@@ -83,7 +94,7 @@ class EpisodeWrapper(Wrapper):
     return nstate.replace(truncated=truncated, info=info)
 
 
-class ActionRepeatWrapper(Wrapper):
+class ActionRepeatWrapper(ElementwiseWrapper):
   """Each step applies the action `repeat` times: one decision spans `repeat` env steps.
 
   Reward, cost and `metrics` are sums over the inner steps taken; obs and flags are the
@@ -102,21 +113,7 @@ class ActionRepeatWrapper(Wrapper):
     self.action_repeat = int(repeat)
     self.episode_length = env.episode_length // self.action_repeat
 
-  def reset(self, key: jax.Array) -> State:
-    return self.env.reset(key)
-
-  def reset_to(self, key: jax.Array, layout: Any) -> State:
-    return self.env.reset_to(key, layout)
-
-  def step(self, state: State, action: jax.Array) -> State:
-    return self._repeat(self.env.step, state, action)
-
-  @property
-  def step_batch(self):
-    inner = getattr(self.env, "step_batch")  # AttributeError if the env has none
-    return lambda state, action: self._repeat(inner, state, action)
-
-  def _repeat(self, step: Any, state: State, action: jax.Array) -> State:
+  def _step(self, step: Any, state: State, action: jax.Array) -> State:
     n = step(state, action)
     reward, cost, metrics = n.reward, n.cost, n.metrics
     for _ in range(self.action_repeat - 1):
@@ -129,7 +126,7 @@ class ActionRepeatWrapper(Wrapper):
     return n.replace(reward=reward, cost=cost, metrics=metrics)
 
 
-class BudgetWrapper(Wrapper):
+class BudgetWrapper(ElementwiseWrapper):
   """Saute RL's state augmentation (Sootla et al. 2022): the observation gains, as its
   last entry, the share of the episode's cost budget still left,
   `z = max(1 - episode_cost / budget, 0)` (1 at reset), so a policy can condition on it.
@@ -160,14 +157,6 @@ class BudgetWrapper(Wrapper):
   def reset_to(self, key: jax.Array, layout: Any) -> State:
     state = self.env.reset_to(key, layout)
     return self._with(state, jnp.ones_like(state.reward))
-
-  def step(self, state: State, action: jax.Array) -> State:
-    return self._step(self.env.step, state, action)
-
-  @property
-  def step_batch(self):
-    inner = getattr(self.env, "step_batch")  # AttributeError if the env has none
-    return lambda state, action: self._step(inner, state, action)
 
   def _step(self, step: Any, state: State, action: jax.Array) -> State:
     z = state.info["budget_left"]

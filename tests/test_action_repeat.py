@@ -1,5 +1,7 @@
 """Action repeat (`SGAWPConfig.action_repeat`, `envs.wrappers.ActionRepeatWrapper`): one
-decision spans k env steps, with reward and cost summed and budgets kept in env steps."""
+decision spans k env steps, with reward and cost summed and budgets kept in env steps.
+And the budget in the state (`SGAWPConfig.budget_in_state`, `envs.wrappers.BudgetWrapper`,
+Saute RL), which SGAWP builds alongside it."""
 
 from __future__ import annotations
 
