@@ -112,6 +112,16 @@ def variants() -> dict[str, SGAWPConfig]:
           safety=dataclasses.replace(guided.safety, gamma=0.99 ** k, guide_weight=w),
           lagrange=dataclasses.replace(guided.lagrange, lr=2e-4 * k))
          for k, w in ((2, 0.3), (2, 0.1))},
+      # Eighth session: the same with the actor's Lagrangian objective divided by
+      # 1 + lambda (LearnerConfig.normalize_multiplier), so the guide keeps its weight
+      # against lambda Q_c as lambda grows instead of fading.
+      **{f"guided-ar2-norm{'' if w == 0.3 else f'-guide{w:g}'}": dataclasses.replace(
+          guided, action_repeat=2,
+          task=dataclasses.replace(guided.task, gamma=0.99 ** 2),
+          safety=dataclasses.replace(guided.safety, gamma=0.99 ** 2, guide_weight=w,
+                                     normalize_multiplier=True),
+          lagrange=dataclasses.replace(guided.lagrange, lr=4e-4))
+         for w in (0.3, 0.1)},
       # ... and Saute RL (SGAWPConfig.budget_in_state): the budget left in every obs, the
       # safety learner's reward -0.1 per env step once it is spent, no multiplier; with
       # the action repeat of 2 (so -0.2 per decision) and both guide weights.

@@ -55,6 +55,13 @@ class LearnerConfig:
   goal, instead of only in a separate `lambda Q_c` (issue 11, sixth session). Measured in
   SGAWP's safety learner on PointGoal1 (BENCHMARKS, sixth session): no cost reduction,
   with or without the multiplier and the guide, so it is off in every preset."""
+  normalize_multiplier: bool = False
+  """With a cost critic: the actor's objective is `(Q_r - lambda Q_c) / (1 + lambda)`
+  (OmniSafe's scaling of the Lagrangian advantage) instead of `Q_r - lambda Q_c`. The
+  trade between reward and cost is the same at every lambda; what changes is their weight
+  against the entropy and guide terms, which no longer fade as lambda grows. With the guide
+  the large-lambda limit is `min Q_c + guide_weight ||mu(s) - g(s)||^2`: the action
+  nearest the guide's that the cost critic can tell is safer, not standing still."""
   guide_weight: float = 0.0
   """Weight of a guide term in the actor loss, `guide_weight * mean ||mu(s) - g(s)||^2`,
   `mu(s)` the actor's deterministic action and `g(s)` a guide action passed to `update`

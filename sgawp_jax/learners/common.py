@@ -161,6 +161,14 @@ def cost_q(params: Any, hidden: tuple[int, ...], obs: jax.Array, action: jax.Arr
   return cost_critic_net(hidden, pessimistic).apply(params, obs, action).max(0)
 
 
+def lagrangian_q(q_r: jax.Array, q_c: jax.Array, multiplier: jax.Array | float,
+                 normalize: bool) -> jax.Array:
+  """The actor's objective `[B]`: `q_r - lambda q_c`, divided by `1 + lambda` when
+  `normalize` (`LearnerConfig.normalize_multiplier`); `q_r, q_c [B]`, lambda `[]`."""
+  q = q_r - multiplier * q_c
+  return q / (1.0 + multiplier) if normalize else q
+
+
 def guide_loss(action: jax.Array, guide: jax.Array, weight: float) -> jax.Array:
   """`weight * mean_b ||action_b - guide_b||^2` over `[B, A]` actions; no gradient reaches
   the guide (it is another policy's action, a fixed target here)."""

@@ -142,7 +142,8 @@ def actor_loss(actor_params: Params, state: DDPGState, critic_params: Params, ob
   """Deterministic policy gradient: `-mean Q(s, mu(s))`.
 
   With `cost_critic_params` (DDPG-Lag): `-mean [Q(s, mu(s)) - multiplier * Q_c(s, mu(s))]`,
-  multiplier `[]`. With `guide` `[B, A]`: plus `guide_weight * mean ||mu(s) - guide||^2`.
+  multiplier `[]` (divided by `1 + multiplier` with `config.normalize_multiplier`). With
+  `guide` `[B, A]`: plus `guide_weight * mean ||mu(s) - guide||^2`.
   With `reward_q` (`(obs [B, O], action [B, A]) -> [B]`, another learner's critic): it
   replaces `Q` in the objective (this learner's critic still trains).
   """
@@ -150,8 +151,9 @@ def actor_loss(actor_params: Params, state: DDPGState, critic_params: Params, ob
   action = actor.apply(actor_params, obs)
   q = critic.apply(critic_params, obs, action)[0] if reward_q is None else reward_q(obs, action)
   if cost_critic_params is not None:
-    q = q - multiplier * common.cost_q(cost_critic_params, state.config.hidden, obs, action,
-                                       state.config.pessimistic_cost)
+    q_c = common.cost_q(cost_critic_params, state.config.hidden, obs, action,
+                        state.config.pessimistic_cost)
+    q = common.lagrangian_q(q, q_c, multiplier, state.config.normalize_multiplier)
   loss = -q.mean()
   if guide is not None:
     loss = loss + common.guide_loss(action, guide, state.config.guide_weight)

@@ -125,7 +125,8 @@ def actor_loss(actor_params: Params, state: SACState, critic_params: Params, obs
   """`E[alpha log pi(a|s) - min_i Q_i(s, a)]`; aux is the log-prob `[B]`.
 
   With `cost_critic_params` (SAC-Lag) the objective is `Q_r - lambda Q_c`:
-  `E[alpha log pi(a|s) - (min_i Q_i(s, a) - multiplier * Q_c(s, a))]`, multiplier `[]`.
+  `E[alpha log pi(a|s) - (min_i Q_i(s, a) - multiplier * Q_c(s, a))]`, multiplier `[]`
+  (divided by `1 + multiplier` with `config.normalize_multiplier`).
   With `guide` `[B, A]`: plus `guide_weight * mean ||tanh(mean(s)) - guide||^2`.
   With `reward_q` (`(obs [B, O], action [B, A]) -> [B]`, another learner's critic): it
   replaces `min_i Q_i` in the objective (this learner's critics still train).
@@ -136,8 +137,9 @@ def actor_loss(actor_params: Params, state: SACState, critic_params: Params, obs
   q = (critic.apply(critic_params, obs, action).min(0) if reward_q is None
        else reward_q(obs, action))
   if cost_critic_params is not None:
-    q = q - multiplier * common.cost_q(cost_critic_params, state.config.hidden, obs, action,
-                       state.config.pessimistic_cost)
+    q_c = common.cost_q(cost_critic_params, state.config.hidden, obs, action,
+                        state.config.pessimistic_cost)
+    q = common.lagrangian_q(q, q_c, multiplier, state.config.normalize_multiplier)
   loss = jnp.mean(jnp.exp(state.log_alpha) * logp - q)
   if guide is not None:
     loss = loss + common.guide_loss(jnp.tanh(mean), guide, state.config.guide_weight)
