@@ -122,6 +122,17 @@ def variants() -> dict[str, SGAWPConfig]:
                                      normalize_multiplier=True),
           lagrange=dataclasses.replace(guided.lagrange, lr=4e-4))
          for w in (0.3, 0.1)},
+      # ... and, unnormalised, with the cost critic bootstrapped by the least-cost of 16
+      # random actions and the policy's (LearnerConfig.cost_min_candidates): Q_c is then
+      # the least cost reachable after an action, ~0 away from the hazards, so the cost
+      # gradient acts only where an action commits the robot to a cost.
+      **{f"guided-ar2-cmin{'' if w == 0.3 else f'-guide{w:g}'}": dataclasses.replace(
+          guided, action_repeat=2,
+          task=dataclasses.replace(guided.task, gamma=0.99 ** 2),
+          safety=dataclasses.replace(guided.safety, gamma=0.99 ** 2, guide_weight=w,
+                                     cost_min_candidates=16),
+          lagrange=dataclasses.replace(guided.lagrange, lr=4e-4))
+         for w in (0.3, 0.1)},
       # ... and Saute RL (SGAWPConfig.budget_in_state): the budget left in every obs, the
       # safety learner's reward -0.1 per env step once it is spent, no multiplier; with
       # the action repeat of 2 (so -0.2 per decision) and both guide weights.

@@ -45,6 +45,13 @@ class LearnerConfig:
   """Discount of the cost critic (None: `gamma`). Below `gamma` the cost critic predicts
   the cost of the next ~1/(1 - cost_gamma) steps: a local hazard signal for the shield
   (`SGAWPConfig.shield`), as Recovery RL's short-horizon risk critic."""
+  cost_min_candidates: int = 0
+  """With a cost critic: 0 bootstraps `Q_c` with the learner's own next action (the cost of
+  following this policy). K > 0 bootstraps with the least-cost of that action and K
+  actions uniform in `[-1, 1]`, so `Q_c(s, a)` approaches the least cost reachable after
+  `a` (a reachability-style safety critic): ~0 wherever some continuation avoids the
+  hazards, large only where `a` makes a cost unavoidable. The actor's cost gradient is
+  then local to the hazards instead of a penalty on moving toward them at all."""
   cost_termination: bool = False
   """The reward critic's bootstrap stops at every transition with a cost (`c > 0`), as if
   the episode ended there: the value of the early-terminated MDP (Sun et al. 2021; the
@@ -89,6 +96,8 @@ class LearnerConfig:
       raise ValueError(f"cost_gamma must be in [0, 1) or None, got {self.cost_gamma}")
     if self.guide_weight < 0:
       raise ValueError(f"guide_weight must be >= 0, got {self.guide_weight}")
+    if self.cost_min_candidates < 0:
+      raise ValueError(f"cost_min_candidates must be >= 0, got {self.cost_min_candidates}")
     if not 0.0 < self.tau <= 1.0:
       raise ValueError(f"tau must be in (0, 1], got {self.tau}")
 

@@ -113,17 +113,24 @@ def init_cost_critic(key: jax.Array, spec: Spec, hidden: tuple[int, ...],
 
 
 def cost_critic_loss(params: Any, target_params: Any, hidden: tuple[int, ...], batch: Any,
-                     next_action: jax.Array, gamma: float,
-                     pessimistic: bool = False) -> tuple[jax.Array, dict[str, jax.Array]]:
+                     next_action: jax.Array, gamma: float, pessimistic: bool = False,
+                     min_over: int = 0,
+                     key: jax.Array | None = None) -> tuple[jax.Array, dict[str, jax.Array]]:
   """`mean (y_c - Q_c(s, a))^2` with `y_c` from the target cost critic at `(s', a')`.
 
   Args:
     batch: a `Transition` with leaves `[B, ...]`.
     next_action: `[B, A]`, the learner's own next action (SAC: the sample its reward
       critic uses; DDPG: the target actor's), so both critics judge the same policy.
+    min_over: `LearnerConfig.cost_min_candidates`: with K > 0, `a'` is the least-cost of
+      `next_action` and K actions uniform in `[-1, 1]` (drawn with `key`).
   """
   net = cost_critic_net(hidden, pessimistic)
   next_qc = net.apply(target_params, batch.next_obs, next_action).max(0)  # [B]
+  if min_over > 0:
+    cand = jax.random.uniform(key, (min_over,) + next_action.shape, minval=-1.0, maxval=1.0)
+    q_cand = jax.vmap(lambda a: net.apply(target_params, batch.next_obs, a).max(0))(cand)
+    next_qc = jnp.minimum(next_qc, q_cand.min(0))
   if pessimistic:
     next_qc = jnp.maximum(next_qc, 0.0)
   y = cost_td_target(batch.cost, batch.terminated, next_qc, gamma=gamma)
