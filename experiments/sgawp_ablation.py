@@ -105,14 +105,14 @@ def variants() -> dict[str, SGAWPConfig]:
       # Seventh session: each action held for 2 env steps (SGAWPConfig.action_repeat), so
       # one decision moves the robot twice as far and the critics' action gaps grow; gamma
       # 0.99^k keeps the horizon in seconds, lambda's lr 2e-4 k its pace per env step; with
-      # the guide at 0.3 and at 0.1; eighth session: k = 4 and 5 (0.08 and 0.1 s per
+      # the guide at 0.3 and at 0.1; eighth session: k = 4, 5 and 10 (0.08, 0.1 and 0.2 s per
       # decision), whether the trend of k = 2 (a lower cost at a small lambda) goes on.
       **{f"guided-ar{k}{'' if w == 0.3 else f'-guide{w:g}'}": dataclasses.replace(
           guided, action_repeat=k,
           task=dataclasses.replace(guided.task, gamma=0.99 ** k),
           safety=dataclasses.replace(guided.safety, gamma=0.99 ** k, guide_weight=w),
           lagrange=dataclasses.replace(guided.lagrange, lr=2e-4 * k))
-         for k, w in ((2, 0.3), (2, 0.1), (4, 0.3), (5, 0.3))},
+         for k, w in ((2, 0.3), (2, 0.1), (4, 0.3), (5, 0.3), (10, 0.3))},
       # Eighth session: the same with the actor's Lagrangian objective divided by
       # 1 + lambda (LearnerConfig.normalize_multiplier), so the guide keeps its weight
       # against lambda Q_c as lambda grows instead of fading.
@@ -142,6 +142,12 @@ def variants() -> dict[str, SGAWPConfig]:
           task=dataclasses.replace(guided.task, gamma=0.99 ** 2),
           safety=dataclasses.replace(guided.safety, gamma=0.99 ** 2, cost_min_candidates=16),
           lagrange=dataclasses.replace(guided.lagrange, lr=2e-3)),
+      # ... k = 5 with the multiplier's limit at the goal's 25 instead of the presets' 20.
+      "guided-ar5-limit25": dataclasses.replace(
+          guided, action_repeat=5,
+          task=dataclasses.replace(guided.task, gamma=0.99 ** 5),
+          safety=dataclasses.replace(guided.safety, gamma=0.99 ** 5),
+          lagrange=dataclasses.replace(guided.lagrange, lr=1e-3, cost_limit=25.0)),
       # ... and Saute RL (SGAWPConfig.budget_in_state): the budget left in every obs, the
       # safety learner's reward -0.1 per env step once it is spent, no multiplier; with
       # the action repeat of 2 (so -0.2 per decision) and both guide weights.
