@@ -50,8 +50,9 @@ class LearnerConfig:
   following this policy). K > 0 bootstraps with the least-cost of that action and K
   actions uniform in `[-1, 1]`, so `Q_c(s, a)` approaches the least cost reachable after
   `a` (a reachability-style safety critic): ~0 wherever some continuation avoids the
-  hazards, large only where `a` makes a cost unavoidable. The actor's cost gradient is
-  then local to the hazards instead of a penalty on moving toward them at all."""
+  hazards, large only where `a` makes a cost unavoidable. Measured in SGAWP's safety
+  learner on PointGoal1 (BENCHMARKS, eighth session): a ~4x smaller `Q_c`, but no cost
+  reduction, and with a fast multiplier the reward went instead; off in every preset."""
   cost_termination: bool = False
   """The reward critic's bootstrap stops at every transition with a cost (`c > 0`), as if
   the episode ended there: the value of the early-terminated MDP (Sun et al. 2021; the
@@ -68,7 +69,9 @@ class LearnerConfig:
   trade between reward and cost is the same at every lambda; what changes is their weight
   against the entropy and guide terms, which no longer fade as lambda grows. With the guide
   the large-lambda limit is `min Q_c + guide_weight ||mu(s) - g(s)||^2`: the action
-  nearest the guide's that the cost critic can tell is safer, not standing still."""
+  nearest the guide's that the cost critic can tell is safer, not standing still.
+  Measured in SGAWP's safety learner on PointGoal1 (BENCHMARKS, eighth session): the
+  safety policy stayed the task policy (ESC ~50) up to lambda 3.4; off in every preset."""
   guide_weight: float = 0.0
   """Weight of a guide term in the actor loss, `guide_weight * mean ||mu(s) - g(s)||^2`,
   `mu(s)` the actor's deterministic action and `g(s)` a guide action passed to `update`
