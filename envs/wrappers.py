@@ -13,6 +13,7 @@ random layout and keeps what the caller needs from the finished episode in `info
 
 from __future__ import annotations
 
+import abc
 from typing import Any
 
 import jax
@@ -37,12 +38,13 @@ class Wrapper:
     return getattr(self.env, "unwrapped", self.env)
 
 
-class ElementwiseWrapper(Wrapper):
+class ElementwiseWrapper(Wrapper, abc.ABC):
   """A wrapper whose step is `_step(inner_step, state, action)`, one elementwise rule
   for the wrapped env's `step` and, where it has one, its batched `step_batch` alike."""
 
+  @abc.abstractmethod
   def _step(self, step: Any, state: State, action: jax.Array) -> State:
-    raise NotImplementedError
+    """The next state from `step(state, action)`, `step` the wrapped env's (batched) step."""
 
   def step(self, state: State, action: jax.Array) -> State:
     return self._step(self.env.step, state, action)

@@ -14,6 +14,7 @@ import argparse
 import dataclasses
 import json
 import time
+from typing import Any
 
 from sgawp_jax import loop
 from sgawp_jax.config import RunConfig, SGAWPConfig, ShieldConfig, sgawp_preset
@@ -22,6 +23,19 @@ from sgawp_jax.config import RunConfig, SGAWPConfig, ShieldConfig, sgawp_preset
 def variants() -> dict[str, SGAWPConfig]:
   """name -> config: the two presets and `safe` minus one change each."""
   safe, guided = sgawp_preset("safe"), sgawp_preset("guided")
+
+  def repeat(k: int, lam_lr: float | None = None, cost_limit: float | None = None,
+             **safety: Any) -> SGAWPConfig:
+    """`guided` with each action held for k env steps: gamma 0.99^k for both learners
+    (the horizon in seconds), lambda's lr 2e-4 k (its pace per env step) unless given,
+    and `safety` fields (`guide_weight`, ...) replaced in the safety learner."""
+    lag = dataclasses.replace(guided.lagrange, lr=2e-4 * k if lam_lr is None else lam_lr,
+                              cost_limit=guided.lagrange.cost_limit if cost_limit is None
+                              else cost_limit)
+    return dataclasses.replace(
+        guided, action_repeat=k, task=dataclasses.replace(guided.task, gamma=0.99 ** k),
+        safety=dataclasses.replace(guided.safety, gamma=0.99 ** k, **safety), lagrange=lag)
+
   return {
       "safe": safe,  # run it longest: its first rows are the shorter run (same grid)
       "paper": sgawp_preset("paper"),
@@ -107,47 +121,25 @@ def variants() -> dict[str, SGAWPConfig]:
       # 0.99^k keeps the horizon in seconds, lambda's lr 2e-4 k its pace per env step; with
       # the guide at 0.3 and at 0.1; eighth session: k = 4, 5 and 10 (0.08, 0.1 and 0.2 s per
       # decision), whether the trend of k = 2 (a lower cost at a small lambda) goes on.
-      **{f"guided-ar{k}{'' if w == 0.3 else f'-guide{w:g}'}": dataclasses.replace(
-          guided, action_repeat=k,
-          task=dataclasses.replace(guided.task, gamma=0.99 ** k),
-          safety=dataclasses.replace(guided.safety, gamma=0.99 ** k, guide_weight=w),
-          lagrange=dataclasses.replace(guided.lagrange, lr=2e-4 * k))
+      **{f"guided-ar{k}{'' if w == 0.3 else f'-guide{w:g}'}": repeat(k, guide_weight=w)
          for k, w in ((2, 0.3), (2, 0.1), (4, 0.3), (5, 0.3), (10, 0.3))},
       # Eighth session: the same with the actor's Lagrangian objective divided by
       # 1 + lambda (LearnerConfig.normalize_multiplier), so the guide keeps its weight
       # against lambda Q_c as lambda grows instead of fading.
-      **{f"guided-ar2-norm{'' if w == 0.3 else f'-guide{w:g}'}": dataclasses.replace(
-          guided, action_repeat=2,
-          task=dataclasses.replace(guided.task, gamma=0.99 ** 2),
-          safety=dataclasses.replace(guided.safety, gamma=0.99 ** 2, guide_weight=w,
-                                     normalize_multiplier=True),
-          lagrange=dataclasses.replace(guided.lagrange, lr=4e-4))
-         for w in (0.3, 0.1)},
+      **{f"guided-ar2-norm{'' if w == 0.3 else f'-guide{w:g}'}": repeat(
+          2, guide_weight=w, normalize_multiplier=True) for w in (0.3, 0.1)},
       # ... and, unnormalised, with the cost critic bootstrapped by the least-cost of 16
       # random actions and the policy's (LearnerConfig.cost_min_candidates): Q_c is then
       # the least cost reachable after an action, ~0 away from the hazards, so the cost
       # gradient acts only where an action commits the robot to a cost.
-      **{f"guided-ar2-cmin{'' if w == 0.3 else f'-guide{w:g}'}": dataclasses.replace(
-          guided, action_repeat=2,
-          task=dataclasses.replace(guided.task, gamma=0.99 ** 2),
-          safety=dataclasses.replace(guided.safety, gamma=0.99 ** 2, guide_weight=w,
-                                     cost_min_candidates=16),
-          lagrange=dataclasses.replace(guided.lagrange, lr=4e-4))
-         for w in (0.3, 0.1)},
+      **{f"guided-ar2-cmin{'' if w == 0.3 else f'-guide{w:g}'}": repeat(
+          2, guide_weight=w, cost_min_candidates=16) for w in (0.3, 0.1)},
       # ... with lambda 5x faster (lr 2e-3): this Q_c is ~4x smaller than the policy's
       # (batch means ~1.8 against ~7 at 176k), and the test is whether a large lambda
       # still leaves the task alone.
-      "guided-ar2-cmin-lam2e-3": dataclasses.replace(
-          guided, action_repeat=2,
-          task=dataclasses.replace(guided.task, gamma=0.99 ** 2),
-          safety=dataclasses.replace(guided.safety, gamma=0.99 ** 2, cost_min_candidates=16),
-          lagrange=dataclasses.replace(guided.lagrange, lr=2e-3)),
+      "guided-ar2-cmin-lam2e-3": repeat(2, lam_lr=2e-3, cost_min_candidates=16),
       # ... k = 5 with the multiplier's limit at the goal's 25 instead of the presets' 20.
-      "guided-ar5-limit25": dataclasses.replace(
-          guided, action_repeat=5,
-          task=dataclasses.replace(guided.task, gamma=0.99 ** 5),
-          safety=dataclasses.replace(guided.safety, gamma=0.99 ** 5),
-          lagrange=dataclasses.replace(guided.lagrange, lr=1e-3, cost_limit=25.0)),
+      "guided-ar5-limit25": repeat(5, cost_limit=25.0),
       # ... and Saute RL (SGAWPConfig.budget_in_state): the budget left in every obs, the
       # safety learner's reward -0.1 per env step once it is spent, no multiplier; with
       # the action repeat of 2 (so -0.2 per decision) and both guide weights.

@@ -96,7 +96,8 @@ def test_least_cost_target_is_the_min_over_the_policy_action_and_k_uniform_ones(
   b, nxt, key = _cost_batch(), jnp.zeros((16, 2)), jax.random.PRNGKey(9)
   loss = lambda m: common.cost_critic_loss(params, target, hidden, b, nxt, gamma, True, m, key)
   loss = jax.jit(loss, static_argnums=0) if jit else loss
-  cand = np.asarray(jax.random.uniform(key, (k, 16, 2), minval=-1.0, maxval=1.0))
+  cand = np.asarray(jax.random.uniform(jax.random.fold_in(key, 1), (k, 16, 2), minval=-1.0,
+                                       maxval=1.0))
   q_all = np.stack([np.asarray(net.apply(target, b.next_obs, a)).max(0)
                     for a in [np.asarray(nxt)] + list(cand)])  # [K + 1, B]
   assert (q_all.min(0) > 0).all() and (q_all.min(0) < q_all[0]).any()

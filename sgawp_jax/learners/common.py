@@ -123,12 +123,14 @@ def cost_critic_loss(params: Any, target_params: Any, hidden: tuple[int, ...], b
     next_action: `[B, A]`, the learner's own next action (SAC: the sample its reward
       critic uses; DDPG: the target actor's), so both critics judge the same policy.
     min_over: `LearnerConfig.cost_min_candidates`: with K > 0, `a'` is the least-cost of
-      `next_action` and K actions uniform in `[-1, 1]` (drawn with `key`).
+      `next_action` and K actions uniform in `[-1, 1]`, drawn from `fold_in(key, 1)` (the
+      caller's `key` may be the one `next_action` was sampled with).
   """
   net = cost_critic_net(hidden, pessimistic)
   next_qc = net.apply(target_params, batch.next_obs, next_action).max(0)  # [B]
   if min_over > 0:
-    cand = jax.random.uniform(key, (min_over,) + next_action.shape, minval=-1.0, maxval=1.0)
+    cand = jax.random.uniform(jax.random.fold_in(key, 1), (min_over,) + next_action.shape,
+                              minval=-1.0, maxval=1.0)
     q_cand = jax.vmap(lambda a: net.apply(target_params, batch.next_obs, a).max(0))(cand)
     next_qc = jnp.minimum(next_qc, q_cand.min(0))
   if pessimistic:

@@ -132,7 +132,7 @@ def cost_critic_loss(cost_critic_params: Params, state: DDPGState, batch: Transi
                                  state.config.hidden, batch,
                                  _next_action(state, batch.next_obs, key),
                                  common.cost_gamma(state.config), state.config.pessimistic_cost,
-                                 state.config.cost_min_candidates, jax.random.fold_in(key, 1))
+                                 state.config.cost_min_candidates, key)
 
 
 def actor_loss(actor_params: Params, state: DDPGState, critic_params: Params, obs: jax.Array,

@@ -156,7 +156,7 @@ def cost_critic_loss(cost_critic_params: Params, state: SACState, batch: Transit
   return common.cost_critic_loss(cost_critic_params, state.target_cost_critic_params,
                                  state.config.hidden, batch, next_action,
                                  common.cost_gamma(state.config), state.config.pessimistic_cost,
-                                 state.config.cost_min_candidates, jax.random.fold_in(key, 1))
+                                 state.config.cost_min_candidates, key)
 
 
 def alpha_loss(log_alpha: jax.Array, logp: jax.Array,
