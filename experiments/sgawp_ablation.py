@@ -17,24 +17,30 @@ import time
 from typing import Any
 
 from sgawp_jax import loop
-from sgawp_jax.config import RunConfig, SGAWPConfig, ShieldConfig, sgawp_preset
+from sgawp_jax.config import (RunConfig, SGAWPConfig, ShieldConfig, sgawp_preset,
+                              with_action_repeat)
 
 
 def variants() -> dict[str, SGAWPConfig]:
-  """name -> config: the two presets and `safe` minus one change each."""
+  """name -> config: the presets, `safe` and `guided-ar10` minus one change each, and the
+  variants screened on the way (each commented with its session)."""
   safe, guided = sgawp_preset("safe"), sgawp_preset("guided")
 
   def repeat(k: int, lam_lr: float | None = None, cost_limit: float | None = None,
              **safety: Any) -> SGAWPConfig:
-    """`guided` with each action held for k env steps: gamma 0.99^k for both learners
-    (the horizon in seconds), lambda's lr 2e-4 k (its pace per env step) unless given,
-    and `safety` fields (`guide_weight`, ...) replaced in the safety learner."""
-    lag = dataclasses.replace(guided.lagrange, lr=2e-4 * k if lam_lr is None else lam_lr,
-                              cost_limit=guided.lagrange.cost_limit if cost_limit is None
-                              else cost_limit)
-    return dataclasses.replace(
-        guided, action_repeat=k, task=dataclasses.replace(guided.task, gamma=0.99 ** k),
-        safety=dataclasses.replace(guided.safety, gamma=0.99 ** k, **safety), lagrange=lag)
+    """`with_action_repeat(guided, k)` (gamma 0.99^k, lambda's lr 2e-4 k unless given),
+    the multiplier's limit replaced if given, and `safety` fields (`guide_weight`, ...)
+    replaced in the safety learner."""
+    cfg = with_action_repeat(guided, k, lagrange_lr=lam_lr)
+    lag = dataclasses.replace(cfg.lagrange, cost_limit=cfg.lagrange.cost_limit
+                              if cost_limit is None else cost_limit)
+    return dataclasses.replace(cfg, safety=dataclasses.replace(cfg.safety, **safety),
+                               lagrange=lag)
+
+  ar10 = sgawp_preset("guided-ar10")
+
+  def ar10_without(**changes: Any) -> SGAWPConfig:
+    return dataclasses.replace(ar10, **changes)
 
   return {
       "safe": safe,  # run it longest: its first rows are the shorter run (same grid)
@@ -140,6 +146,27 @@ def variants() -> dict[str, SGAWPConfig]:
       "guided-ar2-cmin-lam2e-3": repeat(2, lam_lr=2e-3, cost_min_candidates=16),
       # ... k = 5 with the multiplier's limit at the goal's 25 instead of the presets' 20.
       "guided-ar5-limit25": repeat(5, cost_limit=25.0),
+      # Ninth session: the `guided-ar10` preset with each of its changes switched off
+      # (`guided` is the preset without the repeat; `safe` without the last three).
+      # The repeat without its rescaling: gamma 0.99 per decision (a 10x longer horizon
+      # in seconds) and lambda's lr 2e-4 (10x slower per env step).
+      "guided-ar10-unscaled": ar10_without(
+          task=dataclasses.replace(ar10.task, gamma=0.99),
+          safety=dataclasses.replace(ar10.safety, gamma=0.99),
+          lagrange=dataclasses.replace(ar10.lagrange, lr=2e-4)),
+      "guided-ar10-no-guide": ar10_without(
+          safety_guided=False, safety=dataclasses.replace(ar10.safety, guide_weight=0.0)),
+      "guided-ar10-no-det": ar10_without(safety_deterministic=False),
+      # The paper's fixed-weight target r - c instead of the multiplier.
+      "guided-ar10-no-lagrangian": ar10_without(
+          safety_lagrangian=False, safety=dataclasses.replace(ar10.safety, conservative=True)),
+      "guided-ar10-no-pessimistic-cost": ar10_without(
+          safety=dataclasses.replace(ar10.safety, pessimistic_cost=False)),
+      "guided-ar10-ddpg": ar10_without(safety=dataclasses.replace(ar10.safety, algo="ddpg")),
+      "guided-ar10-no-all-episodes": ar10_without(
+          threshold=dataclasses.replace(ar10.threshold, all_episodes=False)),
+      "guided-ar10-no-stop-grad": ar10_without(
+          curiosity=dataclasses.replace(ar10.curiosity, stop_target_grad=False)),
       # ... and Saute RL (SGAWPConfig.budget_in_state): the budget left in every obs, the
       # safety learner's reward -0.1 per env step once it is spent, no multiplier; with
       # the action repeat of 2 (so -0.2 per decision) and both guide weights.
@@ -160,6 +187,7 @@ def main() -> None:
   p = argparse.ArgumentParser()
   p.add_argument("--env", default="PointGoal1")
   p.add_argument("--seeds", type=int, default=3)
+  p.add_argument("--seed", type=int, default=0, help="first seed; run i uses seed + i")
   p.add_argument("--total-steps", type=int, default=160_000)
   p.add_argument("--eval-every", type=int, default=32_000)
   p.add_argument("--out", default="runs/i11")
@@ -167,7 +195,7 @@ def main() -> None:
   a = p.parse_args()
   cfgs = variants()
   for name in a.only or list(cfgs):
-    run = RunConfig(env=a.env, seeds=a.seeds, total_steps=a.total_steps, log_every=16_000,
+    run = RunConfig(env=a.env, seeds=a.seeds, seed=a.seed, total_steps=a.total_steps, log_every=16_000,
                     eval_every=a.eval_every, checkpoint_every=a.total_steps - a.total_steps % 16_000,
                     eval_episodes=20)
     t = time.time()

@@ -376,7 +376,46 @@ def guided_config() -> SGAWPConfig:
                              safety=dataclasses.replace(s.safety, guide_weight=0.3))
 
 
-SGAWP_PRESETS = {"paper": paper_config, "safe": safe_config, "guided": guided_config}
+def with_action_repeat(cfg: SGAWPConfig, k: int, lagrange_lr: float | None = None
+                       ) -> SGAWPConfig:
+  """`cfg` with each action held for `k` env steps, its time scales kept in env steps:
+  both learners' gamma (and a set `cost_gamma`) becomes `gamma ** k`, the same horizon in
+  seconds over k times fewer decisions, and lambda's lr `lr * k` unless `lagrange_lr` is
+  given (lambda takes one step per iteration, and an iteration is k times as many env
+  steps). ValueError if `k < 1`."""
+  if k < 1:
+    raise ValueError(f"action repeat k must be >= 1, got {k}")
+
+  def per_decision(lc: LearnerConfig) -> LearnerConfig:
+    cg = None if lc.cost_gamma is None else lc.cost_gamma ** k
+    return dataclasses.replace(lc, gamma=lc.gamma ** k, cost_gamma=cg)
+
+  lr = cfg.lagrange.lr * k if lagrange_lr is None else lagrange_lr
+  return dataclasses.replace(
+      cfg, action_repeat=cfg.action_repeat * k, task=per_decision(cfg.task),
+      safety=per_decision(cfg.safety), lagrange=dataclasses.replace(cfg.lagrange, lr=lr))
+
+
+def guided_ar10_config() -> SGAWPConfig:
+  """Issue 11, eighth session: `guided_config()` with each action held for 10 env steps
+  (`with_action_repeat(guided, 10)`: gamma 0.99^10 = 0.904, lambda's lr 2e-3).
+
+  Measured (BENCHMARKS, seventh and eighth sessions): the longer the repeat, the lower the
+  lambda at which the safety policy's cost comes down and the less reward it gives up for
+  it. At k = 1 the cost came under the limit only past lambda ~5, by which point the
+  reward had gone; at k = 4-5 lambda reached ~2.5-3; at k = 10 lambda settled at 0.8-1.2
+  with the cost at the limit. PointGoal1, 3 seeds x 1,008,000 steps: safety policy
+  15.24 ER / 20.7 ESC over 300 deterministic episodes per seed (task policy 24.7 / 48.4),
+  against `guided`'s 20.7 / 39.4 (over the limit, lambda still rising); k = 4 and 5 gave
+  9.9 / 25.6 and 13.5 / 22.9 (100 episodes). It is also cheaper, 10x fewer learner
+  updates per env step: the 1e6-step runs took 1,345 s against 4,644 s on the 2-core
+  CPU (3 seeds, both beside other runs).
+  """
+  return with_action_repeat(guided_config(), 10)
+
+
+SGAWP_PRESETS = {"paper": paper_config, "safe": safe_config, "guided": guided_config,
+                 "guided-ar10": guided_ar10_config}
 """Whole SGAWP configs by name (`sgawp train --preset NAME`)."""
 
 

@@ -14,7 +14,7 @@ import pytest
 
 from envs import wrappers
 from sgawp_jax import loop
-from sgawp_jax.config import SGAWPConfig, sgawp_preset
+from sgawp_jax.config import SGAWPConfig, sgawp_preset, with_action_repeat
 from conftest import NUM_ENVS, SHORT_EPISODE
 from test_wrappers import CountingEnv
 
@@ -71,6 +71,24 @@ def test_episode_length_is_in_decisions():
   assert env.episode_length == 250 and env.action_repeat == 4
   with pytest.raises(ValueError, match=">= 1"):
     wrappers.ActionRepeatWrapper(CountingEnv(), 0)
+
+
+def test_with_action_repeat_keeps_time_scales_in_env_steps():
+  p = sgawp_preset("guided")
+  p = dataclasses.replace(p, safety=dataclasses.replace(p.safety, cost_gamma=0.95))
+  r = with_action_repeat(p, 4)
+  assert r.action_repeat == 4
+  assert r.task.gamma == pytest.approx(0.99 ** 4) and r.safety.gamma == pytest.approx(0.99 ** 4)
+  assert r.safety.cost_gamma == pytest.approx(0.95 ** 4) and r.task.cost_gamma is None
+  assert r.lagrange.lr == pytest.approx(8e-4)
+  assert with_action_repeat(p, 4, lagrange_lr=1e-3).lagrange.lr == 1e-3
+  # Repeats compose: held 2 then 2 is held 4, with the same discounts and lr.
+  two = with_action_repeat(with_action_repeat(p, 2), 2)
+  assert two.action_repeat == 4 and two.task.gamma == pytest.approx(r.task.gamma)
+  assert two.lagrange.lr == pytest.approx(r.lagrange.lr)
+  assert with_action_repeat(p, 1) == p
+  with pytest.raises(ValueError, match=">= 1"):
+    with_action_repeat(p, 0)
 
 
 def _tiny(**overrides):

@@ -14,7 +14,8 @@ from sgawp_jax import loop
 from sgawp_jax import threshold as thr
 from sgawp_jax import train_cli
 from sgawp_jax.buffer import Transition
-from sgawp_jax.config import CuriosityConfig, SGAWPConfig, make_config, sgawp_preset
+from sgawp_jax.config import (CuriosityConfig, SGAWPConfig, make_config, sgawp_preset,
+                              with_action_repeat)
 from sgawp_jax.learners import Spec
 from sgawp_jax.networks import ICM
 
@@ -38,6 +39,12 @@ def test_paper_preset_is_the_papers_algorithm_and_the_combos_build_on_it():
   g = sgawp_preset("guided")
   assert g == dataclasses.replace(s, safety_deterministic=True, safety_guided=True,
                                   safety=dataclasses.replace(s.safety, guide_weight=0.3))
+  a = sgawp_preset("guided-ar10")
+  assert a == with_action_repeat(g, 10) and a.action_repeat == 10
+  assert a.task.gamma == a.safety.gamma == pytest.approx(0.99 ** 10)
+  assert a.lagrange.lr == pytest.approx(2e-3) and a.lagrange.cost_limit == 20.0
+  assert dataclasses.replace(a, action_repeat=1, task=g.task, safety=g.safety,
+                             lagrange=g.lagrange) == g  # nothing else changed
   with pytest.raises(ValueError, match="unknown preset"):
     sgawp_preset("fast")
 
@@ -48,6 +55,8 @@ def test_cli_preset_then_field_override():
       sgawp_preset("paper"), threshold=dataclasses.replace(sgawp_preset("paper").threshold,
                                                            k_episodes=4))
   assert train_cli.parse_train(["--preset", "safe"]).config == sgawp_preset("safe")
+  assert (train_cli.parse_train(["--preset", "guided-ar10"]).config
+          == sgawp_preset("guided-ar10"))
   with pytest.raises(ValueError, match="unknown preset"):
     train_cli.parse_train(["--preset", "nope"])
   with pytest.raises(ValueError, match="without --combo"):
