@@ -1,6 +1,7 @@
 """Summary table, CSV and curves of issue 11's runs (`experiments/sgawp_ablation.py`).
 
-    python experiments/sgawp_summary.py runs/i11/PointGoal1_* --out experiments/results/sgawp_ablation_PointGoal1
+    python experiments/sgawp_summary.py runs/i11/PointGoal1_* --out experiments/results/sgawp_ablation_PointGoal1 \
+        [--until 512000]
 
 Per run directory (`metrics.csv` with one row per seed and chunk): the last evaluation of
 the safety and task policies (mean ± std over seeds, 20 deterministic episodes each), the
@@ -20,12 +21,14 @@ import os
 import numpy as np
 
 
-def load(d: str) -> dict[int, list[dict[str, float]]]:
+def load(d: str, until: int | None = None) -> dict[int, list[dict[str, float]]]:
+  """seed -> its metrics rows (floats, NaN where empty), rows past `until` dropped."""
   rows: dict[int, list[dict[str, float]]] = {}
   with open(os.path.join(d, "metrics.csv")) as f:
     for r in csv.DictReader(f):
       v = {k: (float(x) if x not in ("", None) else math.nan) for k, x in r.items()}
-      rows.setdefault(int(v["seed"]), []).append(v)
+      if until is None or v["step"] <= until:
+        rows.setdefault(int(v["seed"]), []).append(v)
   return rows
 
 
@@ -37,8 +40,8 @@ def pm(x: list[float]) -> str:
   return f"{np.mean(x):.2f} ± {np.std(x):.2f}"
 
 
-def summarise(d: str) -> tuple[dict[str, str], list[list[float]]]:
-  rows = load(d)
+def summarise(d: str, until: int | None = None) -> tuple[dict[str, str], list[list[float]]]:
+  rows = load(d, until)
   seeds = sorted(rows)
   out = {"run": os.path.basename(d.rstrip("/")), "seeds": str(len(seeds))}
   for pre, label in (("eval", "safety"), ("task_eval", "task")):
@@ -52,6 +55,8 @@ def summarise(d: str) -> tuple[dict[str, str], list[list[float]]]:
   tr = [np.nanmean([r["episode_reward"] for r in rows[s]]) for s in seeds]
   tc = [np.nanmean([r["episode_cost"] for r in rows[s]]) for s in seeds]
   out["safety training-episode average ER / EC"] = f"{pm(tr)} / {pm(tc)}"
+  lam = [rows[s][-1].get("lagrange_multiplier", math.nan) for s in seeds]
+  out["lambda (last row)"] = "-" if np.all(np.isnan(lam)) else f"{np.nanmean(lam):.2f}"
   out["wall_s"] = f"{rows[seeds[0]][-1]['wall_s']:.0f}"
   curve = []
   n = min(len(evals(rows[s], "eval_reward")) for s in seeds)
@@ -67,12 +72,15 @@ def main() -> None:
   p = argparse.ArgumentParser()
   p.add_argument("runs", nargs="+")
   p.add_argument("--out", required=True)
+  p.add_argument("--until", type=int, default=None,
+                 help="summarise each run as it stood at this env step (runs of different "
+                      "lengths compared at one budget)")
   a = p.parse_args()
   table, curves = [], {}
   for d in a.runs:
     if not os.path.exists(os.path.join(d, "metrics.csv")):
       continue
-    s, c = summarise(d)
+    s, c = summarise(d, a.until)
     table.append(s)
     curves[s["run"]] = c
   cols = list(table[0])
