@@ -63,6 +63,22 @@ def test_cli_preset_then_field_override():
     train_cli.parse_train(["--preset", "safe", "--combo", "SAC-SPSAC"])
 
 
+def test_main_job_command_line_is_the_guided_ar10_preset_on_a_budget_that_fits():
+  """scripts/run.sh's fixed arguments parse to the preset, with a budget and cadence that
+  are multiples of its 320-step iteration (else the job would stop at start-up)."""
+  import pathlib
+  import shlex
+  script = (pathlib.Path(__file__).parents[1] / "scripts" / "run.sh").read_text()
+  preset = shlex.split(script.split("preset=(", 1)[1].split(")", 1)[0])
+  line = next(l for l in script.splitlines() if l.startswith("exec .venv/bin/sgawp train"))
+  fixed = shlex.split(line)[4:]
+  assert fixed[-1] == '$@' and "--preset" not in fixed
+  cmd = train_cli.parse_train(preset + fixed[:-1])
+  assert cmd.config == sgawp_preset("guided-ar10")
+  assert (cmd.run.env, cmd.run.total_steps) == ("PointGoal1", 1_000_000)
+  cmd.run.validate(cmd.config.steps_per_iter)
+
+
 # ---- threshold over every finished episode ------------------------------------------
 
 def test_threshold_counts_every_episode_that_ends_in_one_step():
