@@ -409,7 +409,11 @@ def guided_ar10_config() -> SGAWPConfig:
   against `guided`'s 20.7 / 39.4 (over the limit, lambda still rising); k = 4 and 5 gave
   9.9 / 25.6 and 13.5 / 22.9 (100 episodes). It is also cheaper, 10x fewer learner
   updates per env step: the 1e6-step runs took 1,345 s against 4,644 s on the 2-core
-  CPU (3 seeds, both beside other runs).
+  CPU (3 seeds, both beside other runs). Seeds 3-5 at 992k: 14.05 / 14.2. On the level-2
+  layouts it stays inside the limit with little reward: PointGoal2 after 2e6 1.64 / 12.7,
+  CarGoal2 after 1,024k 1.50 / 14.5 (ninth session). Its ablation at 512k (BENCHMARKS):
+  the repeat with its rescaling brings the cost down, the guide keeps the reward, the
+  multiplier and the pessimistic cost critic hold the cost.
   """
   return with_action_repeat(guided_config(), 10)
 
