@@ -1,7 +1,8 @@
-"""Issue 11's ablation: `paper`, `safe`, and `safe` with each change switched off, on one env.
+"""Issue 11's ablation: `paper`, `safe`, `guided-ar10`, and `safe` or `guided-ar10` with
+each change switched off (`guided-ar10-no-guide`, ...), on one env.
 
     python experiments/sgawp_ablation.py --env PointGoal1 --seeds 3 --total-steps 160000 \
-        --out runs/i11 [--only safe paper]
+        --out runs/i11 [--seed 0] [--only safe paper]
 
 Each config trains through the generic loop (`loop.train`, seeds vmapped, 20 deterministic
 eval episodes of both policies per evaluation) into `<out>/<name>/`; the summary table is
@@ -195,9 +196,9 @@ def main() -> None:
   a = p.parse_args()
   cfgs = variants()
   for name in a.only or list(cfgs):
-    run = RunConfig(env=a.env, seeds=a.seeds, seed=a.seed, total_steps=a.total_steps, log_every=16_000,
-                    eval_every=a.eval_every, checkpoint_every=a.total_steps - a.total_steps % 16_000,
-                    eval_episodes=20)
+    run = RunConfig(env=a.env, seeds=a.seeds, seed=a.seed, total_steps=a.total_steps,
+                    log_every=16_000, eval_every=a.eval_every,
+                    checkpoint_every=a.total_steps - a.total_steps % 16_000, eval_episodes=20)
     t = time.time()
     loop.train(run, "sgawp", cfgs[name], out=f"{a.out}/{a.env}_{name}", overwrite=True,
                tensorboard=False, progress=False)

@@ -397,8 +397,9 @@ def with_action_repeat(cfg: SGAWPConfig, k: int, lagrange_lr: float | None = Non
 
 
 def guided_ar10_config() -> SGAWPConfig:
-  """Issue 11, eighth session: `guided_config()` with each action held for 10 env steps
-  (`with_action_repeat(guided, 10)`: gamma 0.99^10 = 0.904, lambda's lr 2e-3).
+  """Issue 11 (found in the eighth session, a preset since the ninth): `guided_config()`
+  with each action held for 10 env steps (`with_action_repeat(guided, 10)`: gamma
+  0.99^10 = 0.904, lambda's lr 2e-3).
 
   Measured (BENCHMARKS, seventh and eighth sessions): the longer the repeat, the lower the
   lambda at which the safety policy's cost comes down and the less reward it gives up for
