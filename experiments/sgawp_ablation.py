@@ -33,15 +33,12 @@ def variants() -> dict[str, SGAWPConfig]:
     the multiplier's limit replaced if given, and `safety` fields (`guide_weight`, ...)
     replaced in the safety learner."""
     cfg = with_action_repeat(guided, k, lagrange_lr=lam_lr)
-    lag = dataclasses.replace(cfg.lagrange, cost_limit=cfg.lagrange.cost_limit
-                              if cost_limit is None else cost_limit)
-    return dataclasses.replace(cfg, safety=dataclasses.replace(cfg.safety, **safety),
-                               lagrange=lag)
+    if cost_limit is not None:
+      cfg = dataclasses.replace(cfg, lagrange=dataclasses.replace(cfg.lagrange,
+                                                                  cost_limit=cost_limit))
+    return dataclasses.replace(cfg, safety=dataclasses.replace(cfg.safety, **safety))
 
   ar10 = sgawp_preset("guided-ar10")
-
-  def ar10_without(**changes: Any) -> SGAWPConfig:
-    return dataclasses.replace(ar10, **changes)
 
   return {
       "safe": safe,  # run it longest: its first rows are the shorter run (same grid)
@@ -129,7 +126,8 @@ def variants() -> dict[str, SGAWPConfig]:
       # the guide at 0.3 and at 0.1; eighth session: k = 4, 5 and 10 (0.08, 0.1 and 0.2 s per
       # decision), whether the trend of k = 2 (a lower cost at a small lambda) goes on.
       **{f"guided-ar{k}{'' if w == 0.3 else f'-guide{w:g}'}": repeat(k, guide_weight=w)
-         for k, w in ((2, 0.3), (2, 0.1), (4, 0.3), (5, 0.3), (10, 0.3))},
+         for k, w in ((2, 0.3), (2, 0.1), (4, 0.3), (5, 0.3))},
+      "guided-ar10": ar10,  # the preset, = repeat(10)
       # Eighth session: the same with the actor's Lagrangian objective divided by
       # 1 + lambda (LearnerConfig.normalize_multiplier), so the guide keeps its weight
       # against lambda Q_c as lambda grows instead of fading.
@@ -151,23 +149,25 @@ def variants() -> dict[str, SGAWPConfig]:
       # (`guided` is the preset without the repeat; `safe` without the last three).
       # The repeat without its rescaling: gamma 0.99 per decision (a 10x longer horizon
       # in seconds) and lambda's lr 2e-4 (10x slower per env step).
-      "guided-ar10-unscaled": ar10_without(
-          task=dataclasses.replace(ar10.task, gamma=0.99),
+      "guided-ar10-unscaled": dataclasses.replace(
+          ar10, task=dataclasses.replace(ar10.task, gamma=0.99),
           safety=dataclasses.replace(ar10.safety, gamma=0.99),
           lagrange=dataclasses.replace(ar10.lagrange, lr=2e-4)),
-      "guided-ar10-no-guide": ar10_without(
-          safety_guided=False, safety=dataclasses.replace(ar10.safety, guide_weight=0.0)),
-      "guided-ar10-no-det": ar10_without(safety_deterministic=False),
+      "guided-ar10-no-guide": dataclasses.replace(
+          ar10, safety_guided=False, safety=dataclasses.replace(ar10.safety, guide_weight=0.0)),
+      "guided-ar10-no-det": dataclasses.replace(ar10, safety_deterministic=False),
       # The paper's fixed-weight target r - c instead of the multiplier.
-      "guided-ar10-no-lagrangian": ar10_without(
-          safety_lagrangian=False, safety=dataclasses.replace(ar10.safety, conservative=True)),
-      "guided-ar10-no-pessimistic-cost": ar10_without(
-          safety=dataclasses.replace(ar10.safety, pessimistic_cost=False)),
-      "guided-ar10-ddpg": ar10_without(safety=dataclasses.replace(ar10.safety, algo="ddpg")),
-      "guided-ar10-no-all-episodes": ar10_without(
-          threshold=dataclasses.replace(ar10.threshold, all_episodes=False)),
-      "guided-ar10-no-stop-grad": ar10_without(
-          curiosity=dataclasses.replace(ar10.curiosity, stop_target_grad=False)),
+      "guided-ar10-no-lagrangian": dataclasses.replace(
+          ar10, safety_lagrangian=False,
+          safety=dataclasses.replace(ar10.safety, conservative=True)),
+      "guided-ar10-no-pessimistic-cost": dataclasses.replace(
+          ar10, safety=dataclasses.replace(ar10.safety, pessimistic_cost=False)),
+      "guided-ar10-ddpg": dataclasses.replace(
+          ar10, safety=dataclasses.replace(ar10.safety, algo="ddpg")),
+      "guided-ar10-no-all-episodes": dataclasses.replace(
+          ar10, threshold=dataclasses.replace(ar10.threshold, all_episodes=False)),
+      "guided-ar10-no-stop-grad": dataclasses.replace(
+          ar10, curiosity=dataclasses.replace(ar10.curiosity, stop_target_grad=False)),
       # ... and Saute RL (SGAWPConfig.budget_in_state): the budget left in every obs, the
       # safety learner's reward -0.1 per env step once it is spent, no multiplier; with
       # the action repeat of 2 (so -0.2 per decision) and both guide weights.
