@@ -168,6 +168,13 @@ def variants() -> dict[str, SGAWPConfig]:
           ar10, threshold=dataclasses.replace(ar10.threshold, all_episodes=False)),
       "guided-ar10-no-stop-grad": dataclasses.replace(
           ar10, curiosity=dataclasses.replace(ar10.curiosity, stop_target_grad=False)),
+      # Tenth session: 16 gradient updates of each learner per iteration instead of 4
+      # (with the repeat an iteration is 32 decisions, so 4 updates was 0.125 per
+      # transition), and on top the guide gated by the safety learner's own objective
+      # (LearnerConfig.guide_gate).
+      "guided-ar10-utd16": dataclasses.replace(ar10, updates_per_iter=16),
+      "guided-ar10-utd16-gate": dataclasses.replace(
+          ar10, updates_per_iter=16, safety=dataclasses.replace(ar10.safety, guide_gate=True)),
       # ... and Saute RL (SGAWPConfig.budget_in_state): the budget left in every obs, the
       # safety learner's reward -0.1 per env step once it is spent, no multiplier; with
       # the action repeat of 2 (so -0.2 per decision) and both guide weights.

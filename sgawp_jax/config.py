@@ -76,6 +76,13 @@ class LearnerConfig:
   """Weight of a guide term in the actor loss, `guide_weight * mean ||mu(s) - g(s)||^2`,
   `mu(s)` the actor's deterministic action and `g(s)` a guide action passed to `update`
   (SGAWP's `safety_guided`: the task policy's). Ignored when no guide is passed."""
+  guide_gate: bool = False
+  """The guide term only on the batch samples where this learner's own actor objective
+  (`Q_r - lambda Q_c` with a cost critic, `Q_r` without) rates the guide action at least
+  as high as the actor's deterministic one (`learners.common.guide_gate`): the guide is a
+  proposal the learner's critics accept or refuse, not a pull everywhere. Issue 11, tenth
+  session: on PointGoal2 the task policy's action (cost ~175 per episode) leads into a
+  hazard often, where the ungated pull fights `lambda Q_c`."""
   # SAC only.
   init_alpha: float = 0.1
   autotune_alpha: bool = True

@@ -178,8 +178,23 @@ def lagrangian_q(q_r: jax.Array, q_c: jax.Array, multiplier: jax.Array | float,
   return q / (1.0 + multiplier) if normalize else q
 
 
-def guide_loss(action: jax.Array, guide: jax.Array, weight: float) -> jax.Array:
-  """`weight * mean_b ||action_b - guide_b||^2` over `[B, A]` actions; no gradient reaches
-  the guide (it is another policy's action, a fixed target here)."""
+def guide_loss(action: jax.Array, guide: jax.Array, weight: float,
+               mask: jax.Array | None = None) -> jax.Array:
+  """`weight * mean_b m_b ||action_b - guide_b||^2` over `[B, A]` actions, `m` the `[B]`
+  `mask` (all ones if None; the mean is over all B, so a sample the mask drops weakens the
+  term instead of giving the others more); no gradient reaches the guide (it is another
+  policy's action, a fixed target here) or the mask."""
   d = action - jax.lax.stop_gradient(guide)
-  return weight * jnp.mean(jnp.sum(d * d, axis=-1))
+  sq = jnp.sum(d * d, axis=-1)
+  if mask is not None:
+    sq = sq * jax.lax.stop_gradient(mask)
+  return weight * jnp.mean(sq)
+
+
+def guide_gate(objective: Callable[[jax.Array], jax.Array], action: jax.Array,
+               guide: jax.Array) -> jax.Array:
+  """`[B]` float mask of `LearnerConfig.guide_gate`: 1 where the learner's own actor
+  objective (`objective(a) -> [B]`, e.g. `Q_r - lambda Q_c`) rates the guide action `[B, A]`
+  at least as high as the actor's deterministic `action` `[B, A]`, else 0. No gradient."""
+  better = objective(jax.lax.stop_gradient(guide)) >= objective(jax.lax.stop_gradient(action))
+  return jax.lax.stop_gradient(better.astype(jnp.float32))

@@ -135,29 +135,41 @@ def cost_critic_loss(cost_critic_params: Params, state: DDPGState, batch: Transi
                                  state.config.cost_min_candidates, key)
 
 
-def actor_loss(actor_params: Params, state: DDPGState, critic_params: Params, obs: jax.Array,
-               cost_critic_params: Params | None = None,
-               multiplier: jax.Array | float = 0.0,
-               guide: jax.Array | None = None,
-               reward_q: common.RewardQ | None = None) -> tuple[jax.Array, None]:
-  """Deterministic policy gradient: `-mean Q(s, mu(s))`.
-
-  With `cost_critic_params` (DDPG-Lag): `-mean [Q(s, mu(s)) - multiplier * Q_c(s, mu(s))]`,
-  multiplier `[]` (divided by `1 + multiplier` with `config.normalize_multiplier`). With
-  `guide` `[B, A]`: plus `guide_weight * mean ||mu(s) - guide||^2`.
-  With `reward_q` (`(obs [B, O], action [B, A]) -> [B]`, another learner's critic): it
-  replaces `Q` in the objective (this learner's critic still trains).
-  """
-  actor, critic = _nets(state.config, state.spec)
-  action = actor.apply(actor_params, obs)
+def objective(state: DDPGState, critic_params: Params, obs: jax.Array, action: jax.Array,
+              cost_critic_params: Params | None = None, multiplier: jax.Array | float = 0.0,
+              reward_q: common.RewardQ | None = None) -> jax.Array:
+  """The actor's value of `action` `[B, A]` at `obs` `[B, O]`, `[B]`: `Q(s, a)` (or
+  `reward_q`), minus `multiplier * Q_c(s, a)` with a cost critic."""
+  _, critic = _nets(state.config, state.spec)
   q = critic.apply(critic_params, obs, action)[0] if reward_q is None else reward_q(obs, action)
   if cost_critic_params is not None:
     q_c = common.cost_q(cost_critic_params, state.config.hidden, obs, action,
                         state.config.pessimistic_cost)
     q = common.lagrangian_q(q, q_c, multiplier, state.config.normalize_multiplier)
-  loss = -q.mean()
+  return q
+
+
+def actor_loss(actor_params: Params, state: DDPGState, critic_params: Params, obs: jax.Array,
+               cost_critic_params: Params | None = None,
+               multiplier: jax.Array | float = 0.0,
+               guide: jax.Array | None = None,
+               reward_q: common.RewardQ | None = None,
+               guide_mask: jax.Array | None = None) -> tuple[jax.Array, None]:
+  """Deterministic policy gradient: `-mean Q(s, mu(s))`.
+
+  With `cost_critic_params` (DDPG-Lag): `-mean [Q(s, mu(s)) - multiplier * Q_c(s, mu(s))]`,
+  multiplier `[]` (divided by `1 + multiplier` with `config.normalize_multiplier`). With
+  `guide` `[B, A]`: plus `guide_weight * mean m ||mu(s) - guide||^2`, `m` the `[B]`
+  `guide_mask` (ones if None).
+  With `reward_q` (`(obs [B, O], action [B, A]) -> [B]`, another learner's critic): it
+  replaces `Q` in the objective (this learner's critic still trains).
+  """
+  actor, _ = _nets(state.config, state.spec)
+  action = actor.apply(actor_params, obs)
+  loss = -objective(state, critic_params, obs, action, cost_critic_params, multiplier,
+                    reward_q).mean()
   if guide is not None:
-    loss = loss + common.guide_loss(action, guide, state.config.guide_weight)
+    loss = loss + common.guide_loss(action, guide, state.config.guide_weight, guide_mask)
   return loss, None
 
 
@@ -180,20 +192,26 @@ def update(state: DDPGState, batch: Transition, key: jax.Array,
   critic_params, critic_opt, c_loss, c_aux = grad_step(
       critic_loss, state.critic_params, state.critic_opt, c_opt, state, batch, key)
   cost, cost_metrics = {}, {}  # new cost-critic fields and their metrics (DDPG-Lag only)
-  if state.cost_critic_params is None:
-    actor_params, actor_opt, a_loss, _ = grad_step(
-        actor_loss, state.actor_params, state.actor_opt, a_opt, state, critic_params, batch.obs,
-        None, 0.0, guide, reward_q)
-  else:
+  lam, cost_params = 0.0, None
+  if state.cost_critic_params is not None:
     cost, cost_metrics = common.cost_critic_step(cost_critic_loss, state, batch, key, c_opt,
                                                  cfg.tau)
-    lam = jnp.zeros(()) if multiplier is None else multiplier
-    actor_params, actor_opt, a_loss, _ = grad_step(
-        actor_loss, state.actor_params, state.actor_opt, a_opt, state, critic_params,
-        batch.obs, cost["cost_critic_params"], jax.lax.stop_gradient(lam), guide, reward_q)
+    lam = jax.lax.stop_gradient(jnp.zeros(()) if multiplier is None else multiplier)
+    cost_params = cost["cost_critic_params"]
+  mask, gate_metrics = None, {}
+  if guide is not None and cfg.guide_gate:
+    actor, _ = _nets(cfg, state.spec)
+    mask = common.guide_gate(
+        lambda a: objective(state, critic_params, batch.obs, a, cost_params, lam, reward_q),
+        actor.apply(state.actor_params, batch.obs), guide)
+    gate_metrics = {"guide_accept": mask.mean()}
+  actor_params, actor_opt, a_loss, _ = grad_step(
+      actor_loss, state.actor_params, state.actor_opt, a_opt, state, critic_params, batch.obs,
+      cost_params, lam, guide, reward_q, mask)
   new = state.replace(
       actor_params=actor_params, critic_params=critic_params,
       target_actor_params=soft_update(state.target_actor_params, actor_params, cfg.tau),
       target_critic_params=soft_update(state.target_critic_params, critic_params, cfg.tau),
       actor_opt=actor_opt, critic_opt=critic_opt, steps=state.steps + 1, **cost)
-  return new, {"critic_loss": c_loss, "actor_loss": a_loss, "q": c_aux["q"], **cost_metrics}
+  return new, {"critic_loss": c_loss, "actor_loss": a_loss, "q": c_aux["q"], **cost_metrics,
+               **gate_metrics}

@@ -117,32 +117,45 @@ def critic_loss(critic_params: Params, state: SACState, batch: Transition,
   return loss, {"q": q.mean(), "target": y.mean()}
 
 
-def actor_loss(actor_params: Params, state: SACState, critic_params: Params, obs: jax.Array,
-               key: jax.Array, cost_critic_params: Params | None = None,
-               multiplier: jax.Array | float = 0.0,
-               guide: jax.Array | None = None,
-               reward_q: common.RewardQ | None = None) -> tuple[jax.Array, jax.Array]:
-  """`E[alpha log pi(a|s) - min_i Q_i(s, a)]`; aux is the log-prob `[B]`.
-
-  With `cost_critic_params` (SAC-Lag) the objective is `Q_r - lambda Q_c`:
-  `E[alpha log pi(a|s) - (min_i Q_i(s, a) - multiplier * Q_c(s, a))]`, multiplier `[]`
-  (divided by `1 + multiplier` with `config.normalize_multiplier`).
-  With `guide` `[B, A]`: plus `guide_weight * mean ||tanh(mean(s)) - guide||^2`.
-  With `reward_q` (`(obs [B, O], action [B, A]) -> [B]`, another learner's critic): it
-  replaces `min_i Q_i` in the objective (this learner's critics still train).
-  """
-  actor, critic = _nets(state.config, state.spec)
-  mean, log_std = actor.apply(actor_params, obs)
-  action, logp = sample_tanh_gaussian(mean, log_std, key)
+def objective(state: SACState, critic_params: Params, obs: jax.Array, action: jax.Array,
+              cost_critic_params: Params | None = None, multiplier: jax.Array | float = 0.0,
+              reward_q: common.RewardQ | None = None) -> jax.Array:
+  """The actor's value of `action` `[B, A]` at `obs` `[B, O]`, `[B]`: `min_i Q_i(s, a)` (or
+  `reward_q`), minus `multiplier * Q_c(s, a)` with a cost critic."""
+  _, critic = _nets(state.config, state.spec)
   q = (critic.apply(critic_params, obs, action).min(0) if reward_q is None
        else reward_q(obs, action))
   if cost_critic_params is not None:
     q_c = common.cost_q(cost_critic_params, state.config.hidden, obs, action,
                         state.config.pessimistic_cost)
     q = common.lagrangian_q(q, q_c, multiplier, state.config.normalize_multiplier)
+  return q
+
+
+def actor_loss(actor_params: Params, state: SACState, critic_params: Params, obs: jax.Array,
+               key: jax.Array, cost_critic_params: Params | None = None,
+               multiplier: jax.Array | float = 0.0,
+               guide: jax.Array | None = None,
+               reward_q: common.RewardQ | None = None,
+               guide_mask: jax.Array | None = None) -> tuple[jax.Array, jax.Array]:
+  """`E[alpha log pi(a|s) - min_i Q_i(s, a)]`; aux is the log-prob `[B]`.
+
+  With `cost_critic_params` (SAC-Lag) the objective is `Q_r - lambda Q_c`:
+  `E[alpha log pi(a|s) - (min_i Q_i(s, a) - multiplier * Q_c(s, a))]`, multiplier `[]`
+  (divided by `1 + multiplier` with `config.normalize_multiplier`).
+  With `guide` `[B, A]`: plus `guide_weight * mean m ||tanh(mean(s)) - guide||^2`, `m` the
+  `[B]` `guide_mask` (ones if None).
+  With `reward_q` (`(obs [B, O], action [B, A]) -> [B]`, another learner's critic): it
+  replaces `min_i Q_i` in the objective (this learner's critics still train).
+  """
+  actor, _ = _nets(state.config, state.spec)
+  mean, log_std = actor.apply(actor_params, obs)
+  action, logp = sample_tanh_gaussian(mean, log_std, key)
+  q = objective(state, critic_params, obs, action, cost_critic_params, multiplier, reward_q)
   loss = jnp.mean(jnp.exp(state.log_alpha) * logp - q)
   if guide is not None:
-    loss = loss + common.guide_loss(jnp.tanh(mean), guide, state.config.guide_weight)
+    loss = loss + common.guide_loss(jnp.tanh(mean), guide, state.config.guide_weight,
+                                    guide_mask)
   return loss, logp
 
 
@@ -185,18 +198,23 @@ def update(state: SACState, batch: Transition, key: jax.Array,
   critic_params, critic_opt, c_loss, c_aux = grad_step(
       critic_loss, state.critic_params, state.critic_opt, c_opt, state, batch, kc)
   cost, cost_metrics = {}, {}  # new cost-critic fields and their metrics (SAC-Lag only)
-  if state.cost_critic_params is None:
-    actor_params, actor_opt, a_loss, logp = grad_step(
-        actor_loss, state.actor_params, state.actor_opt, a_opt, state, critic_params,
-        batch.obs, ka, None, 0.0, guide, reward_q)
-  else:
+  lam, cost_params = 0.0, None
+  if state.cost_critic_params is not None:
     cost, cost_metrics = common.cost_critic_step(cost_critic_loss, state, batch, kc, c_opt,
                                                  cfg.tau)
-    lam = jnp.zeros(()) if multiplier is None else multiplier
-    actor_params, actor_opt, a_loss, logp = grad_step(
-        actor_loss, state.actor_params, state.actor_opt, a_opt, state, critic_params,
-        batch.obs, ka, cost["cost_critic_params"], jax.lax.stop_gradient(lam), guide,
-        reward_q)
+    lam = jax.lax.stop_gradient(jnp.zeros(()) if multiplier is None else multiplier)
+    cost_params = cost["cost_critic_params"]
+  mask, gate_metrics = None, {}
+  if guide is not None and cfg.guide_gate:
+    actor, _ = _nets(cfg, state.spec)
+    det = jnp.tanh(actor.apply(state.actor_params, batch.obs)[0])
+    mask = common.guide_gate(
+        lambda a: objective(state, critic_params, batch.obs, a, cost_params, lam, reward_q),
+        det, guide)
+    gate_metrics = {"guide_accept": mask.mean()}
+  actor_params, actor_opt, a_loss, logp = grad_step(
+      actor_loss, state.actor_params, state.actor_opt, a_opt, state, critic_params,
+      batch.obs, ka, cost_params, lam, guide, reward_q, mask)
   if cfg.autotune_alpha:
     log_alpha, alpha_opt, _, _ = grad_step(alpha_loss, state.log_alpha, state.alpha_opt, al_opt,
                                            logp, -float(state.spec.action_size))
@@ -209,4 +227,4 @@ def update(state: SACState, batch: Transition, key: jax.Array,
       steps=state.steps + 1, **cost)
   metrics = {"critic_loss": c_loss, "actor_loss": a_loss, "q": c_aux["q"],
              "alpha": jnp.exp(log_alpha), "entropy": -logp.mean()}
-  return new, {**metrics, **cost_metrics}
+  return new, {**metrics, **cost_metrics, **gate_metrics}
