@@ -1,5 +1,5 @@
-"""Issue 11's ablation: `paper`, `safe`, `guided-ar10`, and `safe` or `guided-ar10` with
-each change switched off (`guided-ar10-no-guide`, ...), on one env.
+"""Issue 11's ablation: `paper`, `safe`, `guided-ar10`, `guided-ar10-utd16-gate`, and `safe`
+or `guided-ar10` with each change switched off (`guided-ar10-no-guide`, ...), on one env.
 
     python experiments/sgawp_ablation.py --env PointGoal1 --seeds 3 --total-steps 160000 \
         --out runs/i11 [--seed 0] [--only safe paper]
@@ -173,8 +173,7 @@ def variants() -> dict[str, SGAWPConfig]:
       # transition), and on top the guide gated by the safety learner's own objective
       # (LearnerConfig.guide_gate).
       "guided-ar10-utd16": dataclasses.replace(ar10, updates_per_iter=16),
-      "guided-ar10-utd16-gate": dataclasses.replace(
-          ar10, updates_per_iter=16, safety=dataclasses.replace(ar10.safety, guide_gate=True)),
+      "guided-ar10-utd16-gate": sgawp_preset("guided-ar10-utd16-gate"),  # the preset
       # ... and Saute RL (SGAWPConfig.budget_in_state): the budget left in every obs, the
       # safety learner's reward -0.1 per env step once it is spent, no multiplier; with
       # the action repeat of 2 (so -0.2 per decision) and both guide weights.

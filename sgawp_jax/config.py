@@ -426,8 +426,36 @@ def guided_ar10_config() -> SGAWPConfig:
   return with_action_repeat(guided_config(), 10)
 
 
+def guided_ar10_utd16_gate_config() -> SGAWPConfig:
+  """Issue 11, tenth session: `guided_ar10_config()` with 16 gradient updates of each
+  learner per iteration instead of 4 (`updates_per_iter`; with the repeat an iteration is
+  32 decisions, so 4 updates was 0.125 per stored transition) and the guide gated by the
+  safety learner's own objective (`safety.guide_gate`: the pull toward the task policy's
+  action only where `Q_r - lambda Q_c` rates that action at least as high as the safety
+  actor's own).
+
+  Measured (BENCHMARKS, tenth session; 3 seeds each, 100 deterministic episodes per seed
+  at the final checkpoint):
+  - PointGoal1 at 1e6: **19.86 ER / 19.5 ESC** (seeds 0-2) and **18.10 / 14.9** (seeds
+    3-5), every one of the six seeds at ER >= 15 and ESC <= 25 (16.5-21.0 / 10.0-23.9),
+    against `guided-ar10`'s 15.24 / 20.7 (seeds 0-2, 300 episodes) and 14.05 / 14.2
+    (seeds 3-5); the multiplier ends near 0.5 instead of ~1.2. ~1.8x the wall time.
+  - 16 updates without the gate, PointGoal1 at 1e6: 16.58 / 17.3 and 14.48 / 20.1 (seed
+    3 at 35.4 ESC). On PointGoal2 it changed nothing (2.0 / 13.8 over 448-512k).
+  - With the gate, PointGoal2 at 2e6: 4.99 / 15.8 (per seed 10.3 / 31.3, 0.7 / 2.0,
+    4.0 / 14.2), against `guided-ar10`'s 1.64 / 12.7; the multiplier settles near 0.4
+    instead of 1, and each seed swings between the task policy's path (ER ~10, ESC
+    ~45) and standing clear (ER ~2, ESC ~5): averaged over the evaluations from 1e6 on,
+    5.19 / 21.0.
+  """
+  base = guided_ar10_config()
+  return dataclasses.replace(base, updates_per_iter=16,
+                             safety=dataclasses.replace(base.safety, guide_gate=True))
+
+
 SGAWP_PRESETS = {"paper": paper_config, "safe": safe_config, "guided": guided_config,
-                 "guided-ar10": guided_ar10_config}
+                 "guided-ar10": guided_ar10_config,
+                 "guided-ar10-utd16-gate": guided_ar10_utd16_gate_config}
 """Whole SGAWP configs by name (`sgawp train --preset NAME`)."""
 
 

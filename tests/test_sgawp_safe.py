@@ -45,6 +45,9 @@ def test_paper_preset_is_the_papers_algorithm_and_the_combos_build_on_it():
   assert a.lagrange.lr == pytest.approx(2e-3) and a.lagrange.cost_limit == 20.0
   assert dataclasses.replace(a, action_repeat=1, task=g.task, safety=g.safety,
                              lagrange=g.lagrange) == g  # nothing else changed
+  u = sgawp_preset("guided-ar10-utd16-gate")
+  assert u.updates_per_iter == 16 and u.safety.guide_gate and not u.task.guide_gate
+  assert dataclasses.replace(u, updates_per_iter=4, safety=a.safety) == a
   with pytest.raises(ValueError, match="unknown preset"):
     sgawp_preset("fast")
 
@@ -55,15 +58,15 @@ def test_cli_preset_then_field_override():
       sgawp_preset("paper"), threshold=dataclasses.replace(sgawp_preset("paper").threshold,
                                                            k_episodes=4))
   assert train_cli.parse_train(["--preset", "safe"]).config == sgawp_preset("safe")
-  assert (train_cli.parse_train(["--preset", "guided-ar10"]).config
-          == sgawp_preset("guided-ar10"))
+  for name in ("guided-ar10", "guided-ar10-utd16-gate"):
+    assert train_cli.parse_train(["--preset", name]).config == sgawp_preset(name)
   with pytest.raises(ValueError, match="unknown preset"):
     train_cli.parse_train(["--preset", "nope"])
   with pytest.raises(ValueError, match="without --combo"):
     train_cli.parse_train(["--preset", "safe", "--combo", "SAC-SPSAC"])
 
 
-def test_main_job_command_line_is_the_guided_ar10_preset_on_a_budget_that_fits():
+def test_main_job_command_line_is_the_gated_preset_on_a_budget_that_fits():
   """scripts/run.sh's fixed arguments parse to the preset, with a budget and cadence that
   are multiples of its 320-step iteration (else the job would stop at start-up)."""
   import pathlib
@@ -74,7 +77,7 @@ def test_main_job_command_line_is_the_guided_ar10_preset_on_a_budget_that_fits()
   fixed = shlex.split(line)[4:]
   assert fixed[-1] == '$@' and "--preset" not in fixed
   cmd = train_cli.parse_train(preset + fixed[:-1])
-  assert cmd.config == sgawp_preset("guided-ar10")
+  assert cmd.config == sgawp_preset("guided-ar10-utd16-gate")
   assert (cmd.run.env, cmd.run.total_steps) == ("PointGoal1", 1_000_000)
   cmd.run.validate(cmd.config.steps_per_iter)
 
