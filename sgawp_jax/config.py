@@ -443,10 +443,10 @@ def guided_ar10_utd16_gate_config() -> SGAWPConfig:
   - 16 updates without the gate, PointGoal1 at 1e6: 16.58 / 17.3 and 14.48 / 20.1 (seed
     3 at 35.4 ESC). On PointGoal2 it changed nothing (2.0 / 13.8 over 448-512k).
   - With the gate, PointGoal2 at 2e6: 4.99 / 15.8 (per seed 10.3 / 31.3, 0.7 / 2.0,
-    4.0 / 14.2), against `guided-ar10`'s 1.64 / 12.7; the multiplier settles near 0.4
-    instead of 1, and each seed swings between the task policy's path (ER ~10, ESC
-    ~45) and standing clear (ER ~2, ESC ~5): averaged over the evaluations from 1e6 on,
-    5.19 / 21.0.
+    4.0 / 14.2), against `guided-ar10`'s 1.64 / 12.7; the multiplier swings around 0.4
+    (0.1-0.8) instead of holding near 1, and each seed with it, between the task
+    policy's path (ER ~10-18, ESC ~45-100) and standing clear (ER ~0-4, ESC ~1-15):
+    averaged over the evaluations from 1e6 on, 5.19 / 21.0.
   """
   base = guided_ar10_config()
   return dataclasses.replace(base, updates_per_iter=16,
