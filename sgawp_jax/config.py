@@ -446,7 +446,7 @@ def guided_ar10_utd16_gate_config() -> SGAWPConfig:
     4.0 / 14.2), against `guided-ar10`'s 1.64 / 12.7; the multiplier swings around 0.4
     (0.1-0.8) instead of holding near 1, and each seed with it, between the task
     policy's path (ER ~10-18, ESC ~45-100) and standing clear (ER ~0-4, ESC ~1-15):
-    averaged over the evaluations from 1e6 on, 5.19 / 21.0.
+    averaged over the evaluations from 1,024k on, 4.91 / 20.0.
   """
   base = guided_ar10_config()
   return dataclasses.replace(base, updates_per_iter=16,
