@@ -188,7 +188,9 @@ def update(state: SACState, batch: Transition, key: jax.Array,
     multiplier: `[]` lambda >= 0 of the actor objective `Q_r - lambda Q_c`; used (and then
       None means 0) only by a learner with a cost critic, which also takes a cost-critic
       step on `batch.cost` before the actor step.
-    guide: `[B, A]` guide actions for `batch.obs` (the actor's guide term), or None.
+    guide: `[B, A]` guide actions for `batch.obs` (the actor's guide term), or None;
+      with `config.guide_gate` the term is masked by `common.guide_gate` at this step's
+      critics, and the accepted share is the metric `guide_accept`.
     reward_q: the actor's reward critic `(obs [B, O], action [B, A]) -> [B]` in place of
       its own (gradients reach the action only), or None.
   """
