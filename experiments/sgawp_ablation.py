@@ -40,21 +40,25 @@ def variants() -> dict[str, SGAWPConfig]:
 
   ar10 = sgawp_preset("guided-ar10")
 
+  def without_each(name: str, cfg: SGAWPConfig) -> dict[str, SGAWPConfig]:
+    """`<name>-<change>`: `cfg` with one of the changes `safe` made to `paper` switched off
+    (`-no-lagrangian` is the paper's fixed-weight target `r - c` instead of the
+    multiplier), or with the paper's DDPG as the safety learner (`-ddpg`)."""
+    off = {"no-lagrangian": dict(safety_lagrangian=False,
+                                 safety=dataclasses.replace(cfg.safety, conservative=True)),
+           "no-pessimistic-cost": dict(safety=dataclasses.replace(cfg.safety,
+                                                                  pessimistic_cost=False)),
+           "no-all-episodes": dict(threshold=dataclasses.replace(cfg.threshold,
+                                                                 all_episodes=False)),
+           "no-stop-grad": dict(curiosity=dataclasses.replace(cfg.curiosity,
+                                                              stop_target_grad=False)),
+           "ddpg": dict(safety=dataclasses.replace(cfg.safety, algo="ddpg"))}
+    return {f"{name}-{k}": dataclasses.replace(cfg, **v) for k, v in off.items()}
+
   return {
       "safe": safe,  # run it longest: its first rows are the shorter run (same grid)
       "paper": sgawp_preset("paper"),
-      # The paper's fixed-weight target r - c instead of the multiplier (SAC safety learner).
-      "safe-no-lagrangian": dataclasses.replace(
-          safe, safety_lagrangian=False,
-          safety=dataclasses.replace(safe.safety, conservative=True)),
-      "safe-no-pessimistic-cost": dataclasses.replace(
-          safe, safety=dataclasses.replace(safe.safety, pessimistic_cost=False)),
-      "safe-no-all-episodes": dataclasses.replace(
-          safe, threshold=dataclasses.replace(safe.threshold, all_episodes=False)),
-      "safe-no-stop-grad": dataclasses.replace(
-          safe, curiosity=dataclasses.replace(safe.curiosity, stop_target_grad=False)),
-      "safe-ddpg": dataclasses.replace(
-          safe, safety=dataclasses.replace(safe.safety, algo="ddpg")),
+      **without_each("safe", safe),
       # The shielded safety policy (sgawp_jax/shield.py), with the cost critic's discount
       # of the reward (0.99) and a short-horizon one (0.95: ~20 steps ahead).
       "safe-shield": dataclasses.replace(safe, shield=ShieldConfig(enabled=True)),
@@ -156,18 +160,7 @@ def variants() -> dict[str, SGAWPConfig]:
       "guided-ar10-no-guide": dataclasses.replace(
           ar10, safety_guided=False, safety=dataclasses.replace(ar10.safety, guide_weight=0.0)),
       "guided-ar10-no-det": dataclasses.replace(ar10, safety_deterministic=False),
-      # The paper's fixed-weight target r - c instead of the multiplier.
-      "guided-ar10-no-lagrangian": dataclasses.replace(
-          ar10, safety_lagrangian=False,
-          safety=dataclasses.replace(ar10.safety, conservative=True)),
-      "guided-ar10-no-pessimistic-cost": dataclasses.replace(
-          ar10, safety=dataclasses.replace(ar10.safety, pessimistic_cost=False)),
-      "guided-ar10-ddpg": dataclasses.replace(
-          ar10, safety=dataclasses.replace(ar10.safety, algo="ddpg")),
-      "guided-ar10-no-all-episodes": dataclasses.replace(
-          ar10, threshold=dataclasses.replace(ar10.threshold, all_episodes=False)),
-      "guided-ar10-no-stop-grad": dataclasses.replace(
-          ar10, curiosity=dataclasses.replace(ar10.curiosity, stop_target_grad=False)),
+      **without_each("guided-ar10", ar10),
       # Tenth session: 16 gradient updates of each learner per iteration instead of 4
       # (with the repeat an iteration is 32 decisions, so 4 updates was 0.125 per
       # transition), and on top the guide gated by the safety learner's own objective

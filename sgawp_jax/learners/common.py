@@ -178,6 +178,16 @@ def lagrangian_q(q_r: jax.Array, q_c: jax.Array, multiplier: jax.Array | float,
   return q / (1.0 + multiplier) if normalize else q
 
 
+def minus_cost(q_r: jax.Array, config: Any, cost_critic_params: Any, obs: jax.Array,
+               action: jax.Array, multiplier: jax.Array | float) -> jax.Array:
+  """An actor's objective `[B]` from its reward value `q_r [B]`: `lagrangian_q(q_r,
+  Q_c(s, a), ...)` with a cost critic (`config` a LearnerConfig), `q_r` itself without."""
+  if cost_critic_params is None:
+    return q_r
+  q_c = cost_q(cost_critic_params, config.hidden, obs, action, config.pessimistic_cost)
+  return lagrangian_q(q_r, q_c, multiplier, config.normalize_multiplier)
+
+
 def guide_loss(action: jax.Array, guide: jax.Array, weight: float,
                mask: jax.Array | None = None) -> jax.Array:
   """`weight * mean_b m_b ||action_b - guide_b||^2` over `[B, A]` actions, `m` the `[B]`
@@ -196,5 +206,4 @@ def guide_gate(objective: Callable[[jax.Array], jax.Array], action: jax.Array,
   """`[B]` float mask of `LearnerConfig.guide_gate`: 1 where the learner's own actor
   objective (`objective(a) -> [B]`, e.g. `Q_r - lambda Q_c`) rates the guide action `[B, A]`
   at least as high as the actor's deterministic `action` `[B, A]`, else 0. No gradient."""
-  better = objective(jax.lax.stop_gradient(guide)) >= objective(jax.lax.stop_gradient(action))
-  return jax.lax.stop_gradient(better.astype(jnp.float32))
+  return (objective(guide) >= objective(action)).astype(jnp.float32)  # a comparison: no grad

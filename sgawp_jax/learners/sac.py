@@ -125,11 +125,7 @@ def objective(state: SACState, critic_params: Params, obs: jax.Array, action: ja
   _, critic = _nets(state.config, state.spec)
   q = (critic.apply(critic_params, obs, action).min(0) if reward_q is None
        else reward_q(obs, action))
-  if cost_critic_params is not None:
-    q_c = common.cost_q(cost_critic_params, state.config.hidden, obs, action,
-                        state.config.pessimistic_cost)
-    q = common.lagrangian_q(q, q_c, multiplier, state.config.normalize_multiplier)
-  return q
+  return common.minus_cost(q, state.config, cost_critic_params, obs, action, multiplier)
 
 
 def actor_loss(actor_params: Params, state: SACState, critic_params: Params, obs: jax.Array,
