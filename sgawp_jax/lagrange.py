@@ -6,6 +6,14 @@ J_r - lambda (J_c - d)`. The multiplier descends on `-lambda (J_c - d)` with Ada
 projected onto `lambda >= 0` after each step (OmniSafe's `Lagrange`: init 0.001, lr 0.035),
 so it rises while the measured episode cost `J_c` is above the limit `d` and decays to 0
 below it. Pure `init` / `update` over a `LagrangeState`; the config is static.
+
+With `kp > 0` the multiplier applied is a PI controller's output (Stooke et al. 2020,
+"Responsive Safety in RL by PID Lagrangian Methods"): `lambda = clip(I + kp (J_c - d), 0,
+max_value)`, the Adam-driven value above as the integral term `I`. The proportional term
+answers a violation at once and in proportion to its size, where the integral alone
+answers in steps of ~lr whatever the size and keeps rising through the policy's lag in
+responding, so it overshoots; the overshoot is what makes the cost swing. With `kp = 0`
+the state has no `integral` leaf and everything is as before (old checkpoints restore).
 """
 
 from __future__ import annotations
@@ -30,6 +38,9 @@ class LagrangeConfig:
   """Adam learning rate of lambda."""
   max_value: float = 100.0
   """Upper clip of lambda (keeps A_r - lambda A_c finite when the cost never drops)."""
+  kp: float = 0.0
+  """Proportional gain per unit of episode cost over the limit: lambda = I + kp (J_c - d),
+  projected onto [0, max_value]. 0: the plain Adam multiplier."""
 
   def validate(self) -> None:
     if self.cost_limit < 0:
@@ -40,14 +51,18 @@ class LagrangeConfig:
       raise ValueError(f"the multiplier's lr must be positive, got {self.lr}")
     if self.max_value <= 0:
       raise ValueError(f"max_value must be positive, got {self.max_value}")
+    if self.kp < 0:
+      raise ValueError(f"the multiplier's kp must be >= 0, got {self.kp}")
 
 
 @struct.dataclass
 class LagrangeState:
-  """`value`: `[]` lambda >= 0; `opt`: Adam state of lambda."""
+  """`value`: `[]` the lambda >= 0 applied; `opt`: Adam state of the integral term;
+  `integral`: `[]` that term (None, no leaf, when `kp = 0`: then it is `value`)."""
 
   value: jax.Array
   opt: optax.OptState
+  integral: jax.Array | None = None
 
 
 def _opt(config: LagrangeConfig) -> optax.GradientTransformation:
@@ -57,7 +72,8 @@ def _opt(config: LagrangeConfig) -> optax.GradientTransformation:
 def init(config: LagrangeConfig) -> LagrangeState:
   config.validate()
   value = jnp.asarray(config.init, jnp.float32)
-  return LagrangeState(value=value, opt=_opt(config).init(value))
+  return LagrangeState(value=value, opt=_opt(config).init(value),
+                       integral=value if config.kp > 0 else None)
 
 
 def update(state: LagrangeState, episode_cost: jax.Array,
@@ -65,11 +81,17 @@ def update(state: LagrangeState, episode_cost: jax.Array,
   """One step of lambda against the measured mean episode cost `J_c` (`[]`).
 
   The gradient of `-lambda (J_c - d)` is `-(J_c - d)`: lambda grows when `J_c > d`.
+  With `kp > 0` that step moves the integral term and `value` adds `kp (J_c - d)` to it.
   A NaN `episode_cost` (no episode finished yet) leaves the state unchanged.
   """
-  grad = -(episode_cost - config.cost_limit)
-  upd, opt = _opt(config).update(grad, state.opt, state.value)
-  value = jnp.clip(optax.apply_updates(state.value, upd), 0.0, config.max_value)
+  err = episode_cost - config.cost_limit
+  integral = state.value if state.integral is None else state.integral
+  upd, opt = _opt(config).update(-err, state.opt, integral)
+  integral_new = jnp.clip(optax.apply_updates(integral, upd), 0.0, config.max_value)
+  value = (integral_new if state.integral is None
+           else jnp.clip(integral_new + config.kp * err, 0.0, config.max_value))
   ok = jnp.isfinite(episode_cost)
-  return LagrangeState(value=jnp.where(ok, value, state.value),
-                       opt=jax.tree.map(lambda n, o: jnp.where(ok, n, o), opt, state.opt))
+  keep = lambda n, o: jnp.where(ok, n, o)
+  return LagrangeState(value=keep(value, state.value), opt=jax.tree.map(keep, opt, state.opt),
+                       integral=None if state.integral is None else keep(integral_new,
+                                                                         state.integral))

@@ -193,6 +193,20 @@ def test_multiplier_rises_above_the_limit_and_stays_at_zero_below(lagrangian_sga
   np.testing.assert_allclose(none.agent.lagrange.value, [0.7])
 
 
+def test_pi_multiplier_adds_the_proportional_term_in_the_iteration():
+  # --lagrange.kp: the lambda the iteration applies is the integral's first step plus
+  # kp (J_c - d); the integral is the plain multiplier's value.
+  from sgawp_jax.sgawp import SGAWP
+  cfg = tiny("safe")
+  cfg = dataclasses.replace(cfg, lagrange=dataclasses.replace(cfg.lagrange, kp=0.01))
+  sg = SGAWP(loop.make_env("fake:PointMass"), cfg, episode_length=40, eval_episodes=1)
+  carry = jax.jit(lambda: sg.init([0]))()
+  assert carry.agent.lagrange.integral.shape == (1,)
+  up, _ = jax.jit(sg.iteration)(_with_window(carry, cfg.lagrange.cost_limit + 30.0, 16))
+  np.testing.assert_allclose(up.agent.lagrange.integral, [cfg.lagrange.lr], rtol=1e-4)
+  np.testing.assert_allclose(up.agent.lagrange.value, [cfg.lagrange.lr + 0.3], rtol=1e-4)
+
+
 def test_multiplier_reaches_the_safety_actor_only(lagrangian_sgawp):
   _, it, carry = lagrangian_sgawp
   a, _ = it(_with_window(carry, 0.0, 0, lam=0.0))
