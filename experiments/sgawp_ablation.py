@@ -1,5 +1,6 @@
-"""Issue 11's ablation: `paper`, `safe`, `guided-ar10`, `guided-ar10-utd16-gate`, and `safe`
-or `guided-ar10` with each change switched off (`guided-ar10-no-guide`, ...), on one env.
+"""Issue 11's ablation: `paper`, `safe`, `guided-ar10`, `guided-ar10-utd16-gate(-slowlam)`,
+and `safe` or `guided-ar10` with each change switched off (`guided-ar10-no-guide`, ...),
+on one env.
 
     python experiments/sgawp_ablation.py --env PointGoal1 --seeds 3 --total-steps 160000 \
         --out runs/i11 [--seed 0] [--only safe paper]
@@ -26,6 +27,7 @@ def variants() -> dict[str, SGAWPConfig]:
   """name -> config: the presets, `safe` and `guided-ar10` minus one change each, and the
   variants screened on the way (each commented with its session)."""
   safe, guided = sgawp_preset("safe"), sgawp_preset("guided")
+  utd16_gate = sgawp_preset("guided-ar10-utd16-gate")
 
   def repeat(k: int, lam_lr: float | None = None, cost_limit: float | None = None,
              **safety: Any) -> SGAWPConfig:
@@ -167,6 +169,12 @@ def variants() -> dict[str, SGAWPConfig]:
       # (LearnerConfig.guide_gate).
       "guided-ar10-utd16": dataclasses.replace(ar10, updates_per_iter=16),
       "guided-ar10-utd16-gate": sgawp_preset("guided-ar10-utd16-gate"),  # the preset
+      # Eleventh session: that preset with the multiplier's proportional term (a PI
+      # multiplier, LagrangeConfig.kp), and with the multiplier at a quarter of its pace
+      # (lr 5e-4, the `guided-ar10-utd16-gate-slowlam` preset).
+      "guided-ar10-utd16-gate-kp0.005": dataclasses.replace(
+          utd16_gate, lagrange=dataclasses.replace(utd16_gate.lagrange, kp=0.005)),
+      "guided-ar10-utd16-gate-slowlam": sgawp_preset("guided-ar10-utd16-gate-slowlam"),
       # ... and Saute RL (SGAWPConfig.budget_in_state): the budget left in every obs, the
       # safety learner's reward -0.1 per env step once it is spent, no multiplier; with
       # the action repeat of 2 (so -0.2 per decision) and both guide weights.

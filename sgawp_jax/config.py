@@ -453,9 +453,33 @@ def guided_ar10_utd16_gate_config() -> SGAWPConfig:
                              safety=dataclasses.replace(base.safety, guide_gate=True))
 
 
+def guided_ar10_utd16_gate_slowlam_config() -> SGAWPConfig:
+  """Issue 11, eleventh session: `guided_ar10_utd16_gate_config()` with the multiplier's
+  Adam lr 5e-4 instead of 2e-3 (`lagrange.lr`), so lambda moves at most ~0.05 per
+  1000-step episode of constant violation instead of ~0.2.
+
+  Why: on PointGoal2 the faster multiplier swung between ~0.1 and ~0.8 and each seed with
+  it, between the task policy's path (ER ~10-18 at ESC ~45-100) and standing clear (ER
+  ~0-4 at ESC ~1-15): Adam steps by ~lr whatever the size of the violation, and lambda
+  kept moving through the policy's lag in answering it, so it overshot both ways. At a
+  quarter of the pace it holds between ~0.2 and ~0.4 and the policy settles in between.
+
+  Measured (BENCHMARKS, eleventh session; 3 seeds, 100 deterministic episodes per seed
+  at the final checkpoint): PointGoal2 at 2e6 **5.87 ER / 15.9 ESC** (per seed 5.1 /
+  11.1, 5.6 / 19.5, 6.9 / 17.2), against 4.99 / 15.8 with lr 2e-3; averaged over the
+  evaluations from 1,024k on 6.33 / 16.8 against 4.91 / 20.0, with half the evaluations
+  inside both sides of the goal instead of 12 %. The training-episode average over the
+  whole run is 6.38 / 30.6: the slower multiplier leaves the cost high for longer at the
+  start (lambda starts at 0).
+  """
+  base = guided_ar10_utd16_gate_config()
+  return dataclasses.replace(base, lagrange=dataclasses.replace(base.lagrange, lr=5e-4))
+
+
 SGAWP_PRESETS = {"paper": paper_config, "safe": safe_config, "guided": guided_config,
                  "guided-ar10": guided_ar10_config,
-                 "guided-ar10-utd16-gate": guided_ar10_utd16_gate_config}
+                 "guided-ar10-utd16-gate": guided_ar10_utd16_gate_config,
+                 "guided-ar10-utd16-gate-slowlam": guided_ar10_utd16_gate_slowlam_config}
 """Whole SGAWP configs by name (`sgawp train --preset NAME`)."""
 
 

@@ -48,6 +48,8 @@ def test_paper_preset_is_the_papers_algorithm_and_the_combos_build_on_it():
   u = sgawp_preset("guided-ar10-utd16-gate")
   assert u.updates_per_iter == 16 and u.safety.guide_gate and not u.task.guide_gate
   assert dataclasses.replace(u, updates_per_iter=4, safety=a.safety) == a
+  w = sgawp_preset("guided-ar10-utd16-gate-slowlam")
+  assert w.lagrange.lr == 5e-4 and dataclasses.replace(w, lagrange=u.lagrange) == u
   with pytest.raises(ValueError, match="unknown preset"):
     sgawp_preset("fast")
 
@@ -58,7 +60,7 @@ def test_cli_preset_then_field_override():
       sgawp_preset("paper"), threshold=dataclasses.replace(sgawp_preset("paper").threshold,
                                                            k_episodes=4))
   assert train_cli.parse_train(["--preset", "safe"]).config == sgawp_preset("safe")
-  for name in ("guided-ar10", "guided-ar10-utd16-gate"):
+  for name in ("guided-ar10", "guided-ar10-utd16-gate", "guided-ar10-utd16-gate-slowlam"):
     assert train_cli.parse_train(["--preset", name]).config == sgawp_preset(name)
   with pytest.raises(ValueError, match="unknown preset"):
     train_cli.parse_train(["--preset", "nope"])
