@@ -464,13 +464,17 @@ def guided_ar10_utd16_gate_slowlam_config() -> SGAWPConfig:
   kept moving through the policy's lag in answering it, so it overshot both ways. At a
   quarter of the pace it holds between ~0.2 and ~0.4 and the policy settles in between.
 
-  Measured (BENCHMARKS, eleventh session; 3 seeds, 100 deterministic episodes per seed
-  at the final checkpoint): PointGoal2 at 2e6 **5.87 ER / 15.9 ESC** (per seed 5.1 /
-  11.1, 5.6 / 19.5, 6.9 / 17.2), against 4.99 / 15.8 with lr 2e-3; averaged over the
-  evaluations from 1,024k on 6.33 / 16.8 against 4.91 / 20.0, with half the evaluations
-  inside both sides of the goal instead of 12 %. The training-episode average over the
-  whole run is 6.38 / 30.6: the slower multiplier leaves the cost high for longer at the
-  start (lambda starts at 0).
+  Measured (BENCHMARKS, eleventh session; 3 seeds per run, 100 deterministic episodes
+  per seed at the final checkpoint):
+  - PointGoal2 at 2e6: **5.87 ER / 15.9 ESC** (seeds 0-2) and **8.78 / 17.9** (seeds
+    3-5), every one of the six seeds at ER >= 5 and ESC <= 25 (5.1-11.9 / 11.1-21.2),
+    against 4.99 / 15.8 with lr 2e-3 (one seed at 31.3 ESC). Averaged over the
+    evaluations from 1,024k on, seeds 0-2 give 6.33 / 16.8 against 4.91 / 20.0, with
+    48 % of the evaluations inside both sides of the goal instead of 12 %.
+  - PointGoal1 at 1e6 (seeds 0-2): 20.38 / 18.8 against 19.86 / 19.5, every seed inside.
+  - The price: lambda starts at 0 and needs ~250k steps to reach ~0.3, so the cost runs
+    high early on and the training-episode average over the whole run is over the limit
+    (PointGoal1 20.46 / 31.0, PointGoal2 6.4-7.1 / 30.5-30.6; with lr 2e-3 22-24).
   """
   base = guided_ar10_utd16_gate_config()
   return dataclasses.replace(base, lagrange=dataclasses.replace(base.lagrange, lr=5e-4))

@@ -68,7 +68,7 @@ def test_cli_preset_then_field_override():
     train_cli.parse_train(["--preset", "safe", "--combo", "SAC-SPSAC"])
 
 
-def test_main_job_command_line_is_the_gated_preset_on_a_budget_that_fits():
+def test_main_job_command_line_is_the_slowlam_preset_on_a_budget_that_fits():
   """scripts/run.sh's fixed arguments parse to the preset, with a budget and cadence that
   are multiples of its 320-step iteration (else the job would stop at start-up)."""
   import pathlib
@@ -79,7 +79,7 @@ def test_main_job_command_line_is_the_gated_preset_on_a_budget_that_fits():
   fixed = shlex.split(line)[4:]
   assert fixed[-1] == '$@' and "--preset" not in fixed
   cmd = train_cli.parse_train(preset + fixed[:-1])
-  assert cmd.config == sgawp_preset("guided-ar10-utd16-gate")
+  assert cmd.config == sgawp_preset("guided-ar10-utd16-gate-slowlam")
   assert (cmd.run.env, cmd.run.total_steps) == ("PointGoal1", 1_000_000)
   cmd.run.validate(cmd.config.steps_per_iter)
 
