@@ -65,14 +65,16 @@ def test_clipped_at_max_value():
   assert vals.max() == 2.0 and vals[-1] == 2.0
 
 
-def test_vmapped_over_seeds_matches_one_by_one():
-  cfg = LagrangeConfig(init=0.2, lr=0.05)
+@pytest.mark.parametrize("kp", [0.0, 0.01], ids=["plain", "pi"])
+def test_vmapped_over_seeds_matches_one_by_one(kp):
+  cfg = LagrangeConfig(init=0.2, lr=0.05, kp=kp)
   states = jax.tree.map(lambda x: jnp.stack([x, x]), lagrange.init(cfg))
   costs = jnp.array([40.0, 10.0])
   both = jax.vmap(lambda s, c: lagrange.update(s, c, cfg))(states, costs)
   for i in range(2):
     one = update(lagrange.init(cfg), costs[i], cfg)
-    np.testing.assert_allclose(float(both.value[i]), float(one.value), rtol=1e-6)
+    for a, b in zip(jax.tree.leaves(both), jax.tree.leaves(one)):
+      np.testing.assert_allclose(np.asarray(a)[i], np.asarray(b), rtol=1e-6)
   assert float(both.value[0]) > 0.2 > float(both.value[1])
 
 
@@ -137,17 +139,6 @@ def test_pi_nan_cost_leaves_state_unchanged():
   same = update(st, jnp.asarray(jnp.nan), cfg)
   for a, b in zip(jax.tree.leaves(st), jax.tree.leaves(same)):
     np.testing.assert_array_equal(a, b)
-
-
-def test_pi_vmapped_over_seeds_matches_one_by_one():
-  cfg = LagrangeConfig(init=0.2, lr=0.05, kp=0.01)
-  states = jax.tree.map(lambda x: jnp.stack([x, x]), lagrange.init(cfg))
-  costs = jnp.array([40.0, 10.0])
-  both = jax.vmap(lambda s, c: lagrange.update(s, c, cfg))(states, costs)
-  for i in range(2):
-    one = update(lagrange.init(cfg), costs[i], cfg)
-    np.testing.assert_allclose(float(both.value[i]), float(one.value), rtol=1e-6)
-    np.testing.assert_allclose(float(both.integral[i]), float(one.integral), rtol=1e-6)
 
 
 def test_bad_kp_raises():
