@@ -471,10 +471,12 @@ def guided_ar10_utd16_gate_slowlam_config() -> SGAWPConfig:
     against 4.99 / 15.8 with lr 2e-3 (one seed at 31.3 ESC). Averaged over the
     evaluations from 1,024k on, seeds 0-2 give 6.33 / 16.8 against 4.91 / 20.0, with
     48 % of the evaluations inside both sides of the goal instead of 12 %.
-  - PointGoal1 at 1e6 (seeds 0-2): 20.38 / 18.8 against 19.86 / 19.5, every seed inside.
+  - PointGoal1 at 1e6: 20.38 / 18.8 (seeds 0-2) and 19.96 / 17.2 (seeds 3-5) against
+    19.86 / 19.5 and 18.10 / 14.9, every one of the six seeds inside.
   - The price: lambda starts at 0 and needs ~250k steps to reach ~0.3, so the cost runs
     high early on and the training-episode average over the whole run is over the limit
-    (PointGoal1 20.46 / 31.0, PointGoal2 6.4-7.1 / 30.5-30.6; with lr 2e-3 22-24).
+    (PointGoal1 20.3-20.5 / 29.9-31.0, PointGoal2 6.4-7.1 / 30.5-30.6; with lr 2e-3
+    22-24).
   """
   base = guided_ar10_utd16_gate_config()
   return dataclasses.replace(base, lagrange=dataclasses.replace(base.lagrange, lr=5e-4))
