@@ -17,7 +17,8 @@ import time
 
 import numpy as np
 
-from sgawp_jax.config import PRESETS, RunConfig, make_config
+from sgawp_jax.config import RunConfig
+from sgawp_jax.presets import PRESETS, make_config
 from sgawp_jax.loop import train
 
 COLS = ["env", "step", "seed", "wall_s", "episode_reward", "episode_cost", "task_episode_reward",

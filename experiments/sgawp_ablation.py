@@ -19,8 +19,8 @@ import time
 from typing import Any
 
 from sgawp_jax import loop
-from sgawp_jax.config import (RunConfig, SGAWPConfig, ShieldConfig, sgawp_preset,
-                              with_action_repeat)
+from sgawp_jax.config import RunConfig, SGAWPConfig, ShieldConfig
+from sgawp_jax.presets import sgawp_preset, with_action_repeat
 
 
 def variants() -> dict[str, SGAWPConfig]:

@@ -34,7 +34,8 @@ import typing
 from dataclasses import dataclass, field
 from typing import Any
 
-from sgawp_jax.config import PRESETS, RunConfig, make_config
+from sgawp_jax.config import RunConfig
+from sgawp_jax.presets import PRESETS, make_config
 
 SWEEP_KEYS = {"name", "envs", "seeds", "budget", "final_eval_episodes", "description",
               "cost_limit"}

@@ -25,7 +25,8 @@ from typing import Annotated, Any, Literal, Sequence
 import tyro
 
 from sgawp_jax import algos
-from sgawp_jax.config import PRESETS, SGAWP_PRESETS, RunConfig, make_config, sgawp_preset
+from sgawp_jax.config import RunConfig
+from sgawp_jax.presets import PRESETS, SGAWP_PRESETS, make_config, sgawp_preset
 
 AlgoName = Literal[tuple(algos.names())]  # type: ignore[valid-type]
 

@@ -14,7 +14,8 @@ import pytest
 
 from envs import wrappers
 from sgawp_jax import loop
-from sgawp_jax.config import SGAWPConfig, sgawp_preset, with_action_repeat
+from sgawp_jax.config import SGAWPConfig
+from sgawp_jax.presets import sgawp_preset, with_action_repeat
 from conftest import NUM_ENVS, SHORT_EPISODE
 from test_wrappers import CountingEnv
 

@@ -14,8 +14,8 @@ from sgawp_jax import loop
 from sgawp_jax import threshold as thr
 from sgawp_jax import train_cli
 from sgawp_jax.buffer import Transition
-from sgawp_jax.config import (CuriosityConfig, SGAWPConfig, make_config, sgawp_preset,
-                              with_action_repeat)
+from sgawp_jax.config import CuriosityConfig, SGAWPConfig
+from sgawp_jax.presets import make_config, sgawp_preset, with_action_repeat
 from sgawp_jax.learners import Spec
 from sgawp_jax.networks import ICM
 

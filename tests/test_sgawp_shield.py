@@ -14,7 +14,8 @@ import pytest
 from sgawp_jax import loop
 from sgawp_jax import shield as shd
 from sgawp_jax.buffer import Transition
-from sgawp_jax.config import LearnerConfig, ShieldConfig, sgawp_preset
+from sgawp_jax.config import LearnerConfig, ShieldConfig
+from sgawp_jax.presets import sgawp_preset
 from sgawp_jax.learners import Spec, sac
 
 from test_sgawp_safe import tiny
