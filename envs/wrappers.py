@@ -167,6 +167,40 @@ class BudgetWrapper(ElementwiseWrapper):
     return self._with(n, jnp.maximum(z - n.cost / self.budget, 0.0))
 
 
+class CostLimitTermination(ElementwiseWrapper):
+  """Early termination on the cost budget (OmniSafe's `EarlyTerminatedAdapter`; Sun et
+  al. 2021): once an episode's cost exceeds `limit` the episode is terminated on that
+  step, whose reward becomes 0 (its cost stays). `info["budget_cost"]` is the episode's
+  cost so far. Unlike OmniSafe's adapter, whose running cost is cleared only when it
+  exceeds the limit, the sum starts at 0 with every episode."""
+
+  def __init__(self, env: Any, limit: float):
+    super().__init__(env)
+    if not limit >= 0:
+      raise ValueError(f"the cost limit must be >= 0, got {limit}")
+    self.limit = float(limit)
+
+  @staticmethod
+  def _with(state: State, c: jax.Array) -> State:
+    return state.replace(info=dict(state.info, budget_cost=c))
+
+  def reset(self, key: jax.Array) -> State:
+    state = self.env.reset(key)
+    return self._with(state, jnp.zeros_like(state.reward))
+
+  def reset_to(self, key: jax.Array, layout: Any) -> State:
+    state = self.env.reset_to(key, layout)
+    return self._with(state, jnp.zeros_like(state.reward))
+
+  def _step(self, step: Any, state: State, action: jax.Array) -> State:
+    n = step(state, action)
+    c = state.info["budget_cost"] + n.cost
+    over = c > self.limit
+    n = n.replace(reward=jnp.where(over, jnp.zeros_like(n.reward), n.reward),
+                  terminated=n.terminated | over)
+    return self._with(n, c)
+
+
 class VmapWrapper(Wrapper):
   """Batches `reset(keys [N, 2])` and `step(state [N], action [N, A])`."""
 

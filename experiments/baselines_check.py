@@ -1,4 +1,4 @@
-"""Checks of the baselines against known implementations and published figures (issue 9).
+"""Checks of the baselines against known implementations and published figures.
 
     python experiments/baselines_check.py brax --total-steps 2000000 --out runs/check
     python experiments/baselines_check.py lag --total-steps 1000000 --out runs/check
@@ -32,8 +32,9 @@ import time
 
 import numpy as np
 
-from sgawp_jax import algos, loop
-from sgawp_jax.config import RunConfig
+from sgawp_jax.training import registry as algos
+from sgawp_jax.training import loop
+from sgawp_jax.training.config import RunConfig
 
 OMNISAFE_POINTGOAL1 = {"ppo-lag": (12.96, 25.80, "1e7"), "sac-lag": (21.45, 19.17, "3e6")}
 

@@ -15,7 +15,7 @@ Measures, in this order (the most wanted figures first, so a cut-off run still h
 5. PointGoal2 at 16k with the full scene for every env (no active-set step) and with 8
    solver iterations, to see whether the active set still pays on an accelerator;
 with several devices, after 2: PointGoal2 at the two largest sizes split over all of
-them (`sgawp_jax.devices.ShardedStep`), against one device.
+them (`sgawp_jax.training.devices.ShardedStep`), against one device.
 
 Robustness: each group runs in its own worker process under a time budget (a compile that
 hangs or an OOM cannot take the whole run down), sizes run small to large and a group
@@ -69,7 +69,7 @@ def _error(e: BaseException) -> str:
 
 def _make_env(name: str, **overrides: Any) -> Any:
   if name.startswith("fake:"):
-    from sgawp_jax.loop import make_env  # pylint: disable=g-import-not-at-top
+    from sgawp_jax.training.loop import make_env  # pylint: disable=g-import-not-at-top
     return make_env(name)
   import envs  # pylint: disable=g-import-not-at-top
   return envs.make(name, backend="mjx", **overrides)  # the accelerator backend, on purpose
@@ -105,7 +105,7 @@ def env_group(g: dict[str, Any]) -> None:
       env = W.wrap_for_training(_FullScene(raw) if g["variant"] == "full_scene" else raw)
       steps, place = g["scan"], (lambda x: x)
       if g["variant"] == "all_devices":  # the batch split over every device, shard_map step
-        from sgawp_jax import devices  # pylint: disable=g-import-not-at-top
+        from sgawp_jax.training import devices  # pylint: disable=g-import-not-at-top
         pl = devices.Placement(devices.make_mesh(), "seed", jax.device_count())
         env = pl.wrap_env(env)
         spec = jax.sharding.NamedSharding(pl.mesh, jax.sharding.PartitionSpec(devices.AXIS))
@@ -146,9 +146,9 @@ def train_group(g: dict[str, Any]) -> None:
   min_time_s, budget_s}`."""
   import jax  # pylint: disable=g-import-not-at-top
   import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
-  from sgawp_jax import algos  # pylint: disable=g-import-not-at-top
-  from sgawp_jax.config import RunConfig  # pylint: disable=g-import-not-at-top
-  from sgawp_jax.loop import Trainer  # pylint: disable=g-import-not-at-top
+  from sgawp_jax.training import registry as algos  # pylint: disable=g-import-not-at-top
+  from sgawp_jax.training.config import RunConfig  # pylint: disable=g-import-not-at-top
+  from sgawp_jax.training.loop import Trainer  # pylint: disable=g-import-not-at-top
   t_start, last = time.time(), None
   for s in g["seeds"]:
     rec = {"kind": "train", "algo": g["algo"], "env": g["env"], "seeds": s,

@@ -18,9 +18,9 @@ import jax
 import jax.numpy as jnp
 import tyro
 
-from sgawp_jax import buffer as buf
+from sgawp_jax.learners import buffer as buf
 from sgawp_jax import learners
-from sgawp_jax.config import LearnerConfig
+from sgawp_jax.learners.config import LearnerConfig
 
 
 @dataclasses.dataclass(frozen=True)

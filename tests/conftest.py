@@ -1,7 +1,8 @@
-"""Shared fixtures for the env tests: one compile per (env, function) for the whole session.
+"""Shared fixtures for the env tests: one compile per (env, function) for the whole test run.
 
 MJX compiles dominate the env tests (5-25 s per env and function on this CPU), so every
-test gets its jitted functions from the session-scoped `envcache`:
+test gets its jitted functions from the run-wide `envcache` (scope "package": the tests folder
+is no package, so the fixture lives for the whole run):
 
 - `envcache.get(name, **overrides)` -> `Compiled` with the env and jitted `reset`,
   `reset_to`, `step` (unbatched);
@@ -124,7 +125,7 @@ class Compiled:
 
 
 class EnvCache:
-  """Builds each env and its jitted functions once per session."""
+  """Builds each env and its jitted functions once per test run."""
 
   def __init__(self):
     self._envs: dict[tuple, Any] = {}
@@ -167,7 +168,7 @@ class EnvCache:
 _CACHE = EnvCache()
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="package")
 def envcache() -> EnvCache:
   return _CACHE
 

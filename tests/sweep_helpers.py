@@ -68,7 +68,7 @@ def tiny_sweep(tmp_path_factory: Any) -> dict[str, Any]:
   if not _CACHE:
     import contextlib
     import io
-    from sgawp_jax import sweep_run
+    from sgawp_jax.sweeps import runner as sweep_run
     base = str(tmp_path_factory.mktemp("tiny_sweep"))
     path = write_file(base)
     out = os.path.join(base, "runs", "tiny")

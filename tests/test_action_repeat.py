@@ -13,9 +13,10 @@ import numpy as np
 import pytest
 
 from envs import wrappers
-from sgawp_jax import loop
-from sgawp_jax.config import SGAWPConfig
-from sgawp_jax.presets import sgawp_preset, with_action_repeat
+from sgawp_jax.training import loop
+from sgawp_jax.sgawp.config import SGAWPConfig
+from sgawp_jax.sgawp import presets
+from sgawp_jax.sgawp.presets import with_action_repeat
 from conftest import NUM_ENVS, SHORT_EPISODE
 from test_wrappers import CountingEnv
 
@@ -75,7 +76,7 @@ def test_episode_length_is_in_decisions():
 
 
 def test_with_action_repeat_keeps_time_scales_in_env_steps():
-  p = sgawp_preset("guided")
+  p = presets.preset("guided")
   p = dataclasses.replace(p, safety=dataclasses.replace(p.safety, cost_gamma=0.95))
   r = with_action_repeat(p, 4)
   assert r.action_repeat == 4
@@ -93,7 +94,7 @@ def test_with_action_repeat_keeps_time_scales_in_env_steps():
 
 
 def _tiny(**overrides):
-  p = sgawp_preset("guided")
+  p = presets.preset("guided")
   small = lambda lc: dataclasses.replace(lc, hidden=(16,), batch_size=8)
   return dataclasses.replace(
       p, task=small(p.task), safety=small(p.safety),
@@ -104,7 +105,7 @@ def _tiny(**overrides):
 def test_sgawp_counts_env_steps_and_evaluates_in_env_steps():
   """One SGAWP build with both flags (one compile): the repeat's step counts and the
   budget's extra obs entry through acting, storing, learning and evaluating."""
-  from sgawp_jax.sgawp import SGAWP
+  from sgawp_jax.sgawp.agent import SGAWP
   env = loop.make_env("fake:PointMass")
   cfg = _tiny(action_repeat=2, budget_in_state=True, budget_penalty=0.5)
   sg = SGAWP(env, cfg, episode_length=40, eval_episodes=2)
@@ -162,7 +163,7 @@ def test_auto_reset_restores_the_budget_and_repeat_spends_it():
 
 @pytest.mark.parametrize("jit", [True, False])
 def test_saute_reward_is_the_penalty_only_into_a_spent_budget(jit):
-  from sgawp_jax.sgawp import saute_reward
+  from sgawp_jax.sgawp.agent import saute_reward
   f = jax.jit(saute_reward, static_argnums=2) if jit else saute_reward
   next_obs = jnp.array([[0.3, 1.0], [0.3, 0.04], [0.3, 0.0], [9.0, 0.0]])
   np.testing.assert_allclose(f(jnp.array([0.1, -0.2, 0.7, 1.0]), next_obs, 0.5),

@@ -8,10 +8,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from envs.wrappers import wrap_for_training
-from sgawp_jax import algorithm
-from sgawp_jax.config import BufferConfig, LearnerConfig, SGAWPConfig
-from sgawp_jax.sgawp import SGAWP
-from sgawp_jax.testing import PointMassEnv
+from sgawp_jax.training import algorithm
+from sgawp_jax.learners.config import BufferConfig, LearnerConfig
+from sgawp_jax.sgawp.config import SGAWPConfig
+from sgawp_jax.sgawp.agent import SGAWP
+from envs.fake import PointMassEnv
 
 
 def test_episodes_means_are_nan_without_episodes():

@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from sgawp_jax import checkpoint as ckpt
+from sgawp_jax.training import checkpoint as ckpt
 
 
 def _state():

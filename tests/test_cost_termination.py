@@ -6,8 +6,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from sgawp_jax.buffer import Transition
-from sgawp_jax.config import LearnerConfig
+from sgawp_jax.learners.buffer import Transition
+from sgawp_jax.learners.config import LearnerConfig
 from sgawp_jax.learners import Spec, common, ddpg, sac
 
 

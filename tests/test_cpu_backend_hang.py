@@ -26,7 +26,8 @@ import textwrap
 import jax
 import pytest
 
-from sgawp_jax import algos, loop
+from sgawp_jax.training import registry as algos
+from sgawp_jax.training import loop
 
 _ALGOS = ("ppo", "ppo-lag", "trpo", "trpo-lag", "sgawp", "sac-lag")
 
@@ -59,8 +60,9 @@ _INIT_SCRIPT = textwrap.dedent("""
     os.sched_setaffinity(0, [int(c) for c in sys.argv[2].split(",")])  # before jax starts
     faulthandler.dump_traceback_later(float(sys.argv[1]), exit=True)
     import jax
-    from sgawp_jax import algos, loop
-    from sgawp_jax.config import RunConfig
+    from sgawp_jax.training import registry as algos
+    from sgawp_jax.training import loop
+    from sgawp_jax.training.config import RunConfig
     run = RunConfig(env="PointGoal2", seeds=3, total_steps=16000, log_every=16000,
                     eval_every=16000, checkpoint_every=16000, eval_episodes=2)
     spec = algos.get("ppo")

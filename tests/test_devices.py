@@ -1,4 +1,4 @@
-"""Device placement (sgawp_jax.devices) and multi-process setup (sgawp_jax.distributed).
+"""Device placement (sgawp_jax.training.devices) and multi-process setup (sgawp_jax.training.distributed).
 
 The multi-device checks run tiny PPO programs on the fake env in child processes: one
 with 2 forced host CPU devices (XLA_FLAGS must be set before JAX is imported), and two
@@ -19,7 +19,8 @@ import jax
 import numpy as np
 import pytest
 
-from sgawp_jax import devices, distributed
+from sgawp_jax.training import devices
+from sgawp_jax.training import distributed
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 CHUNKS, ITERS = 2, 2  # rows compared, iterations per row
@@ -28,9 +29,10 @@ CHUNKS, ITERS = 2, 2  # rows compared, iterations per row
 def _program(seeds: int, n_devices: int | None) -> dict:
   """Runs `CHUNKS` chunks of a tiny PPO; its rows, placement and final parameters."""
   import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
-  from sgawp_jax import algos, loop  # pylint: disable=g-import-not-at-top
-  from sgawp_jax.config import RunConfig  # pylint: disable=g-import-not-at-top
-  from sgawp_jax.testing import PointMassEnv  # pylint: disable=g-import-not-at-top
+  from sgawp_jax.training import registry as algos  # pylint: disable=g-import-not-at-top
+  from sgawp_jax.training import loop  # pylint: disable=g-import-not-at-top
+  from sgawp_jax.training.config import RunConfig  # pylint: disable=g-import-not-at-top
+  from envs.fake import PointMassEnv  # pylint: disable=g-import-not-at-top
   spec = algos.get("ppo")
   cfg = dataclasses.replace(spec.default(), num_envs=8, unroll_length=5, hidden=(16, 16),
                             stagger_groups=1, value_epochs=1, value_minibatches=2)
@@ -160,7 +162,7 @@ def test_specs_follow_the_seed_or_env_axis():
   """Seed mode splits every [S, ...] leaf but the scalar counter; env mode only the env
   state's axis 1; `env_batch` reads N from the env leaves."""
   from flax import struct  # pylint: disable=g-import-not-at-top
-  from sgawp_jax.loop import TrainState  # pylint: disable=g-import-not-at-top
+  from sgawp_jax.training.loop import TrainState  # pylint: disable=g-import-not-at-top
 
   @struct.dataclass
   class Carry:

@@ -53,7 +53,7 @@ def test_nested_overrides():
     import gpu_bench  # pylint: disable=g-import-not-at-top
   finally:
     sys.path.pop(0)
-  from sgawp_jax.config import SGAWPConfig  # pylint: disable=g-import-not-at-top
+  from sgawp_jax.sgawp.config import SGAWPConfig  # pylint: disable=g-import-not-at-top
   cfg = gpu_bench._replace(SGAWPConfig(), {"num_envs": 7, "buffer.capacity": 99,
                                            "task.hidden": [8, 8]})
   assert cfg.num_envs == 7 and cfg.buffer.capacity == 99 and cfg.task.hidden == (8, 8)

@@ -1,4 +1,4 @@
-"""`LearnerConfig.guide_gate` (issue 11, tenth session): the safety actor's guide term only
+"""`LearnerConfig.guide_gate`: the safety actor's guide term only
 on the samples where its own objective rates the guide action at least as high as its own
 deterministic action."""
 
@@ -8,8 +8,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from sgawp_jax.buffer import Transition
-from sgawp_jax.config import LearnerConfig
+from sgawp_jax.learners.buffer import Transition
+from sgawp_jax.learners.config import LearnerConfig
 from sgawp_jax.learners import Spec, common, ddpg, sac
 
 LEARNERS = {"sac": sac, "ddpg": ddpg}

@@ -1,4 +1,4 @@
-"""The shared Lagrange multiplier (`sgawp_jax.lagrange`): direction of its steps, the
+"""The shared Lagrange multiplier (`sgawp_jax.learners.lagrange`): direction of its steps, the
 projection onto lambda >= 0, the NaN no-op, the exact first Adam step, clipping, errors."""
 
 import jax
@@ -6,8 +6,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from sgawp_jax import lagrange
-from sgawp_jax.lagrange import LagrangeConfig
+from sgawp_jax.learners import lagrange
+from sgawp_jax.learners.lagrange import LagrangeConfig
 
 update = jax.jit(lagrange.update, static_argnums=2)
 

@@ -16,10 +16,14 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from sgawp_jax import algos, loop, rundir, train_cli
-from sgawp_jax.config import (BufferConfig, LearnerConfig, RunConfig, SGAWPConfig,
-                              ThresholdConfig)
-from sgawp_jax.testing import PointMassEnv
+from sgawp_jax.training import registry as algos
+from sgawp_jax.training import loop
+from sgawp_jax.training import rundir
+from sgawp_jax.cli import train as train_cli
+from sgawp_jax.learners.config import BufferConfig, LearnerConfig
+from sgawp_jax.training.config import RunConfig
+from sgawp_jax.sgawp.config import SGAWPConfig, ThresholdConfig
+from envs.fake import PointMassEnv
 
 TINY = ["--env", "fake:PointMass", "--episode-length", "40", "--num-envs", "4",
         "--learning-starts", "64", "--log-every", "160", "--eval-every", "320",
@@ -44,7 +48,7 @@ def tiny(**run_kw):
 def trainer():
   """One compiled SGAWP program (2 seeds) shared by the tests of this module."""
   run, cfg = tiny()
-  from sgawp_jax.sgawp import SGAWP
+  from sgawp_jax.sgawp.agent import SGAWP
   env = PointMassEnv(40)
   return loop.Trainer(SGAWP(env, cfg, episode_length=40, eval_episodes=2), run), cfg
 
@@ -128,7 +132,12 @@ def _baseline_config(algo):
     return dataclasses.replace(cfg, num_envs=4, unroll_length=10, hidden=(16, 16),
                                stagger_groups=1, num_minibatches=2, value_minibatches=2,
                                value_epochs=1)
-  return dataclasses.replace(cfg, num_envs=4, learning_starts=64, buffer=BufferConfig(capacity=1000),
+  # The reference recipe at a small size: its delayed actor, multiplier steps per
+  # iteration and staggered starts (the `first` mask) all go through the checkpoint.
+  return dataclasses.replace(cfg, num_envs=4, updates_per_iter=4, lagrange_steps_per_iter=4,
+                             lagrange_warmup_steps=0, stagger_groups=2, learning_starts=64,
+                             buffer=BufferConfig(capacity=1000),
+                             lagrange=dataclasses.replace(cfg.lagrange, lr=1e-3, cost_limit=0.5),
                              learner=dataclasses.replace(cfg.learner, hidden=(16, 16),
                                                          batch_size=32))
 
@@ -150,6 +159,8 @@ def test_baseline_resume_equals_uninterrupted(algo, tmp_path):
   assert part[-1]["step"] == 320 and rest[-1]["step"] == 960
   np.testing.assert_equal(strip(rest), strip(full))
   assert "lagrange_multiplier" in full[-1] and math.isfinite(full[-1]["eval_reward"])
+  if algo == "sac-lag":
+    assert any(r["lagrange_multiplier"] > 0 for r in full)  # the multiplier moved
 
 
 def test_out_dir_refusals_and_overwrite(trainer, tmp_path):
@@ -157,8 +168,9 @@ def test_out_dir_refusals_and_overwrite(trainer, tmp_path):
   run, _ = tiny(total_steps=320)
   out = str(tmp_path / "r")
   loop.train(run, "sgawp", cfg, trainer=tr, out=out, progress=False)
-  with pytest.raises(ValueError, match="not empty.*--resume.*--overwrite"):
+  with pytest.raises(ValueError, match="holds a run; pass --resume.*--overwrite"):
     loop.train(run, "sgawp", cfg, trainer=tr, out=out, progress=False)
+  assert json.load(open(os.path.join(out, "config.json")))["code"]  # the commit, recorded
   # Resume with a changed seed: refused, naming the field.
   other = loop.Trainer(tr.alg, dataclasses.replace(run, seed=7))
   with pytest.raises(ValueError, match=r"run\.seed \(stored 0, requested 7\)"):
@@ -174,7 +186,7 @@ def test_out_dir_refusals_and_overwrite(trainer, tmp_path):
 
 
 def _cli(out, steps, *extra):
-  cmd = [sys.executable, "-m", "sgawp_jax.cli", "train", *TINY, "--seeds", "2",
+  cmd = [sys.executable, "-m", "sgawp_jax.cli.main", "train", *TINY, "--seeds", "2",
          "--total-steps", str(steps), "--checkpoint-every", "160", "--out", out, *extra]
   return subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
 
@@ -208,13 +220,13 @@ def test_kill_9_then_resume_gives_the_uninterrupted_metrics(tmp_path):
 
 
 def test_bad_input_gives_clear_errors(trainer):
-  with pytest.raises(ValueError, match="unknown algorithm 'cpo'; choose one of sgawp, ppo"):
-    train_cli.parse_train(["--algo", "cpo"])
+  with pytest.raises(ValueError, match="unknown algorithm 'nope'; choose one of sgawp, ppo"):
+    train_cli.parse_train(["--algo", "nope"])
   with pytest.raises(ValueError, match="unknown combination"):
     train_cli.parse_train(["--combo", "PPO-SPSAC"])
-  with pytest.raises(ValueError, match="--cost-limit needs a Lagrangian algorithm"):
-    train_cli.parse_train(["--algo", "ppo", "--cost-limit", "10"])
-  cmd = train_cli.parse_train(["--algo", "sac-lag", "--cost-limit", "10"])
+  with pytest.raises(ValueError, match="--combo applies to an algorithm with named configs"):
+    train_cli.parse_train(["--algo", "ppo", "--combo", "SAC-SPSAC"])
+  cmd = train_cli.parse_train(["--algo", "sac-lag", "--lagrange.cost-limit", "10"])
   assert cmd.config.lagrange.cost_limit == 10.0 and cmd.output.out == "runs/sac-lag"
   with pytest.raises(ValueError, match="num_envs must be positive"):
     train_cli.parse_train(["--num-envs", "0"])
@@ -263,7 +275,8 @@ def test_resume_accepts_a_field_added_since_at_its_default(tmp_path):
   want = {"algo": "x", "config": {"a": 1, "new": False, "sub": {"b": 2, "new_b": 0.5}},
           "run": {**run, "total_steps": 64}}
   rundir.prepare(str(out), want, resume=True, overwrite=False, defaults=defaults)
-  assert json.loads((out / "config.json").read_text()) == want
+  # Not rewritten until the checkpoint is restored (the loop writes it then).
+  assert json.loads((out / "config.json").read_text()) == stored
   (out / "config.json").write_text(json.dumps(stored))
   bad = {**want, "config": {**want["config"], "new": True,
                             "sub": {"b": 2, "new_b": 0.7}}}

@@ -1,4 +1,4 @@
-"""Off-policy baselines (`sgawp_jax.agents.offpolicy`) and the learners' cost critic: the
+"""Off-policy baselines (`sgawp_jax.baselines.offpolicy`) and the learners' cost critic: the
 cost TD target, bit-identical plain learners, the `Q_r - lambda Q_c` actor objective, the
 cost window, the contract, determinism, bad settings, and constrained-bandit probes."""
 
@@ -10,13 +10,14 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from sgawp_jax import buffer as buf
+from sgawp_jax.learners import buffer as buf
 from sgawp_jax import learners
-from sgawp_jax.agents.offpolicy import CostWindow, OffPolicy, OffPolicyConfig, default_learner
-from sgawp_jax.config import BufferConfig, LearnerConfig
-from sgawp_jax.lagrange import LagrangeConfig
+from sgawp_jax.learners.lagrange import CostWindow
+from sgawp_jax.baselines.offpolicy import OffPolicy, OffPolicyConfig, default_learner
+from sgawp_jax.learners.config import BufferConfig, LearnerConfig
+from sgawp_jax.learners.lagrange import LagrangeConfig
 from sgawp_jax.learners import common
-from sgawp_jax.testing import ConstrainedBandit, make_fake
+from envs.fake import ConstrainedBandit, make_fake
 
 SPEC = learners.Spec(obs_size=3, action_size=2)
 

@@ -10,12 +10,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from sgawp_jax.agents import onpolicy as op
-from sgawp_jax.agents.onpolicy_base import PolicyBatch
-from sgawp_jax.agents.ppo import PPO, PPOConfig, clipped_surrogate
-from sgawp_jax.agents.trpo import TRPO, TRPOConfig, conjugate_gradient, line_search
-from sgawp_jax.lagrange import LagrangeConfig
-from sgawp_jax.testing import ConstrainedBandit, PointMassEnv
+from sgawp_jax.baselines import onpolicy as op
+from sgawp_jax.baselines.onpolicy_base import PolicyBatch
+from sgawp_jax.baselines.ppo import PPO, PPOConfig, clipped_surrogate
+from sgawp_jax.baselines.trpo import TRPO, TRPOConfig, conjugate_gradient, line_search
+from sgawp_jax.learners.lagrange import LagrangeConfig
+from envs.fake import ConstrainedBandit, PointMassEnv
 
 
 def gae_reference(r, v, nv, term, done, gamma, lam):
@@ -169,9 +169,10 @@ def test_rollout_keeps_final_obs_at_truncation():
                               "value_minibatches": 1, "num_minibatches": 1}),
             episode_length=5, eval_episodes=1)
   c = jax.jit(lambda: alg.init([0]))()
-  _, roll, eps, cost = jax.jit(lambda c: op.rollout(
+  _, roll, eps, cost, first = jax.jit(lambda c: op.rollout(
       alg.env, alg.policy_net, c.agent.policy, c.agent.norm, c.env, jnp.zeros((1, 2), jnp.uint32),
-      length=8, obs_clip=10.0, episode_length=5))(c)
+      c.first, length=8, obs_clip=10.0))(c)
+  assert first is None and c.first is None  # no stagger: no mask
   done = np.asarray(roll.done[0])
   assert done[4].all() and done.sum() == 2  # one truncation per env, at the 5th step
   assert not np.asarray(roll.terminated).any()
@@ -180,6 +181,25 @@ def test_rollout_keeps_final_obs_at_truncation():
   assert not np.allclose(fin[4], nxt[4])  # truncation: the terminal obs, not the reset one
   np.testing.assert_array_equal(eps.count, [2.0])
   np.testing.assert_allclose(cost, roll.cost.sum())
+
+
+def test_staggered_starts_leave_the_short_first_episodes_out():
+  """Two groups of 2 envs, episodes of 6: group 2 starts 3 steps in, so its first episode
+  ends after 3 steps and is not counted; every later episode is."""
+  env = PointMassEnv(episode_length=6)
+  alg = PPO(env, PPOConfig(**{**SMALL, "num_envs": 4, "unroll_length": 12, "stagger_groups": 2,
+                              "value_minibatches": 1, "num_minibatches": 1}),
+            episode_length=6, eval_episodes=1)
+  c = jax.jit(lambda: alg.init([0]))()
+  np.testing.assert_array_equal(c.env.info["steps"][0], [0, 0, 3, 3])
+  np.testing.assert_array_equal(c.first[0], [False, False, True, True])
+  _, roll, eps, _, first = jax.jit(lambda c: op.rollout(
+      alg.env, alg.policy_net, c.agent.policy, c.agent.norm, c.env, jnp.zeros((1, 2), jnp.uint32),
+      c.first, length=12, obs_clip=10.0))(c)
+  done = np.asarray(roll.done[0])
+  assert done.sum() == 2 * 2 + 2 * 2  # group 1 ends at steps 6 and 12, group 2 at 3 and 9
+  np.testing.assert_array_equal(eps.count, [6.0])  # all but group 2's two short ones
+  assert not np.asarray(first).any()
 
 
 @pytest.mark.parametrize("cls,cfg_cls", [(PPO, PPOConfig), (TRPO, TRPOConfig)])

@@ -8,7 +8,7 @@ import importlib
 import numpy as np
 import pytest
 
-from sgawp_jax import render
+from sgawp_jax.analysis import render
 
 
 @pytest.fixture(name="backend", scope="module")

@@ -1,4 +1,4 @@
-"""Two levers of the safety learner (issue 11, eighth session):
+"""Two levers of the safety learner:
 `LearnerConfig.normalize_multiplier`, the actor's Lagrangian objective divided by
 `1 + lambda`, and `LearnerConfig.cost_min_candidates`, the cost critic bootstrapped with
 the least-cost of the policy's next action and K random ones."""
@@ -8,10 +8,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from sgawp_jax.buffer import Transition
-from sgawp_jax.config import LearnerConfig
+from sgawp_jax.learners.buffer import Transition
+from sgawp_jax.learners.config import LearnerConfig
 from sgawp_jax.learners import Spec, common, ddpg, sac
-from sgawp_jax.networks import sample_tanh_gaussian
+from sgawp_jax.learners.networks import sample_tanh_gaussian
 
 LEARNERS = {"sac": sac, "ddpg": ddpg}
 

@@ -1,5 +1,5 @@
-"""How the safety policy behaves and what reward it learns from (issue 11, fourth
-session): `SGAWPConfig.safety_deterministic` (the safety envs run the evaluated,
+"""How the safety policy behaves and what reward it learns from:
+`SGAWPConfig.safety_deterministic` (the safety envs run the evaluated,
 deterministic policy), `CuriosityConfig.safety_reward` (curiosity for the task policy
 only) and `SGAWPConfig.safety_guided` (the guide term toward the task policy's action)."""
 
@@ -11,8 +11,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from sgawp_jax import loop
-from sgawp_jax.config import ThresholdConfig
+from sgawp_jax.training import loop
+from sgawp_jax.sgawp.config import ThresholdConfig
 
 from test_sgawp_safe import tiny
 
@@ -33,7 +33,7 @@ def _sgawp(curiosity=None, safety=None, **overrides):
 
 @functools.lru_cache(maxsize=None)
 def _built(cfg):
-  from sgawp_jax.sgawp import SGAWP
+  from sgawp_jax.sgawp.agent import SGAWP
   sg = SGAWP(loop.make_env("fake:PointMass"), cfg, episode_length=20, eval_episodes=1)
   return sg, jax.jit(sg.iteration), jax.jit(lambda: sg.init([0]))()
 
@@ -109,7 +109,7 @@ def test_guide_loss_is_the_weighted_mean_squared_distance(jit):
 @pytest.mark.parametrize("algo", ["sac", "ddpg"])
 def test_actor_loss_adds_the_guide_term_at_the_deterministic_action(algo):
   from sgawp_jax.learners import Spec, common, get
-  from sgawp_jax.config import LearnerConfig
+  from sgawp_jax.learners.config import LearnerConfig
   mod = get(algo)
   cfg = LearnerConfig(algo=algo, hidden=(8,), guide_weight=0.7)
   st = mod.init(jax.random.PRNGKey(0), Spec(3, 2), cfg)
@@ -144,7 +144,7 @@ def test_guided_safety_learner_moves_toward_the_task_policy():
 @pytest.mark.parametrize("jit", [True, False])
 def test_actor_loss_takes_the_given_reward_critic_in_place_of_its_own(algo, jit):
   from sgawp_jax.learners import Spec, get
-  from sgawp_jax.config import LearnerConfig
+  from sgawp_jax.learners.config import LearnerConfig
   mod = get(algo)
   st = mod.init(jax.random.PRNGKey(0), Spec(3, 2), LearnerConfig(algo=algo, hidden=(8,)))
   obs = jax.random.normal(jax.random.PRNGKey(1), (5, 3))

@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from sgawp_jax import buffer as buf
+from sgawp_jax.learners import buffer as buf
 
 
 def batch(values, obs_size=3, policy=0):

@@ -10,10 +10,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from sgawp_jax import curiosity as icm
+from sgawp_jax.sgawp import curiosity as icm
 from sgawp_jax import learners
-from sgawp_jax.buffer import Transition
-from sgawp_jax.config import CuriosityConfig
+from sgawp_jax.learners.buffer import Transition
+from sgawp_jax.sgawp.config import CuriosityConfig
 
 SPEC = learners.Spec(obs_size=6, action_size=2)
 B = 64

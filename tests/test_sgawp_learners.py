@@ -9,11 +9,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from sgawp_jax import buffer as buf
+from sgawp_jax.learners import buffer as buf
 from sgawp_jax import learners
-from sgawp_jax.networks import sample_tanh_gaussian
-from sgawp_jax.config import LearnerConfig
-from sgawp_jax.testing import ConstrainedBandit
+from sgawp_jax.learners.networks import sample_tanh_gaussian
+from sgawp_jax.learners.config import LearnerConfig
+from envs.fake import ConstrainedBandit
 
 SPEC = learners.Spec(obs_size=1, action_size=1)
 

@@ -1,4 +1,4 @@
-"""Issue 11's SGAWP changes: the presets, the threshold over every finished episode, the
+"""SGAWP's switches beyond the paper: the presets, the threshold over every finished episode, the
 ICM's stop-gradient, the safety learner's multiplier, and a probe where `safe` beats
 `paper` on reward with both inside the cost limit."""
 
@@ -9,15 +9,16 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from sgawp_jax import curiosity as icm
-from sgawp_jax import loop
-from sgawp_jax import threshold as thr
-from sgawp_jax import train_cli
-from sgawp_jax.buffer import Transition
-from sgawp_jax.config import CuriosityConfig, SGAWPConfig
-from sgawp_jax.presets import make_config, sgawp_preset, with_action_repeat
+from sgawp_jax.sgawp import curiosity as icm
+from sgawp_jax.training import loop
+from sgawp_jax.sgawp import threshold as thr
+from sgawp_jax.cli import train as train_cli
+from sgawp_jax.learners.buffer import Transition
+from sgawp_jax.sgawp.config import CuriosityConfig, SGAWPConfig
+from sgawp_jax.sgawp import presets
+from sgawp_jax.sgawp.presets import make_config, with_action_repeat
 from sgawp_jax.learners import Spec
-from sgawp_jax.networks import ICM
+from sgawp_jax.learners.networks import ICM
 
 
 def formula(x):
@@ -28,47 +29,49 @@ def formula(x):
 # ---- presets ------------------------------------------------------------------------
 
 def test_paper_preset_is_the_papers_algorithm_and_the_combos_build_on_it():
-  p = sgawp_preset("paper")
+  p = presets.preset("paper")
   assert p.safety.conservative and p.safety.cost_coef == 1.0 and not p.safety_lagrangian
   assert not p.threshold.all_episodes and not p.curiosity.stop_target_grad
   assert p == make_config("sac", "ddpg")  # the README's SAC-SPDDPG
   assert make_config("ddpg", "sac").safety.conservative
-  s = sgawp_preset("safe")
+  s = presets.preset("safe")
   assert s.safety_lagrangian and not s.safety.conservative and s.safety.algo == "sac"
   assert s.threshold.all_episodes and s.curiosity.stop_target_grad and s.safety.pessimistic_cost
-  g = sgawp_preset("guided")
+  g = presets.preset("guided")
   assert g == dataclasses.replace(s, safety_deterministic=True, safety_guided=True,
                                   safety=dataclasses.replace(s.safety, guide_weight=0.3))
-  a = sgawp_preset("guided-ar10")
+  a = presets.preset("guided-ar10")
   assert a == with_action_repeat(g, 10) and a.action_repeat == 10
   assert a.task.gamma == a.safety.gamma == pytest.approx(0.99 ** 10)
   assert a.lagrange.lr == pytest.approx(2e-3) and a.lagrange.cost_limit == 20.0
   assert dataclasses.replace(a, action_repeat=1, task=g.task, safety=g.safety,
                              lagrange=g.lagrange) == g  # nothing else changed
-  u = sgawp_preset("guided-ar10-utd16-gate")
+  u = presets.preset("guided-ar10-utd16-gate")
   assert u.updates_per_iter == 16 and u.safety.guide_gate and not u.task.guide_gate
   assert dataclasses.replace(u, updates_per_iter=4, safety=a.safety) == a
-  w = sgawp_preset("guided-ar10-utd16-gate-slowlam")
+  w = presets.preset("guided-lagrangian")
   assert w.lagrange.lr == 5e-4 and dataclasses.replace(w, lagrange=u.lagrange) == u
+  assert presets.preset("guided-ar10-utd16-gate-slowlam") == w  # the earlier name
+  assert list(presets.PRESETS) == ["paper", "guided-lagrangian"]  # the others unlisted
   with pytest.raises(ValueError, match="unknown preset"):
-    sgawp_preset("fast")
+    presets.preset("fast")
 
 
 def test_cli_preset_then_field_override():
   cmd = train_cli.parse_train(["--preset", "paper", "--threshold.k-episodes", "4"])
   assert cmd.config == dataclasses.replace(
-      sgawp_preset("paper"), threshold=dataclasses.replace(sgawp_preset("paper").threshold,
+      presets.preset("paper"), threshold=dataclasses.replace(presets.preset("paper").threshold,
                                                            k_episodes=4))
-  assert train_cli.parse_train(["--preset", "safe"]).config == sgawp_preset("safe")
-  for name in ("guided-ar10", "guided-ar10-utd16-gate", "guided-ar10-utd16-gate-slowlam"):
-    assert train_cli.parse_train(["--preset", name]).config == sgawp_preset(name)
+  assert train_cli.parse_train(["--preset", "safe"]).config == presets.preset("safe")
+  for name in ("guided-ar10", "guided-ar10-utd16-gate", "guided-lagrangian"):
+    assert train_cli.parse_train(["--preset", name]).config == presets.preset(name)
   with pytest.raises(ValueError, match="unknown preset"):
     train_cli.parse_train(["--preset", "nope"])
-  with pytest.raises(ValueError, match="without --combo"):
+  with pytest.raises(ValueError, match="not both"):
     train_cli.parse_train(["--preset", "safe", "--combo", "SAC-SPSAC"])
 
 
-def test_main_job_command_line_is_the_slowlam_preset_on_a_budget_that_fits():
+def test_main_job_command_line_is_the_improved_preset_on_a_budget_that_fits():
   """scripts/run.sh's fixed arguments parse to the preset, with a budget and cadence that
   are multiples of its 320-step iteration (else the job would stop at start-up)."""
   import pathlib
@@ -79,7 +82,7 @@ def test_main_job_command_line_is_the_slowlam_preset_on_a_budget_that_fits():
   fixed = shlex.split(line)[4:]
   assert fixed[-1] == '$@' and "--preset" not in fixed
   cmd = train_cli.parse_train(preset + fixed[:-1])
-  assert cmd.config == sgawp_preset("guided-ar10-utd16-gate-slowlam")
+  assert cmd.config == presets.preset("guided-lagrangian")
   assert (cmd.run.env, cmd.run.total_steps) == ("PointGoal1", 1_000_000)
   cmd.run.validate(cmd.config.steps_per_iter)
 
@@ -158,7 +161,7 @@ def test_icm_stop_gradient_equals_a_forward_loss_with_frozen_targets():
 
 def tiny(preset: str, **overrides) -> SGAWPConfig:
   """`preset` with small networks and batches (its algorithmic choices kept)."""
-  p = sgawp_preset(preset)
+  p = presets.preset(preset)
   small = lambda lc: dataclasses.replace(lc, hidden=(16,), batch_size=8)
   return dataclasses.replace(
       p, task=small(p.task), safety=small(p.safety),
@@ -168,7 +171,7 @@ def tiny(preset: str, **overrides) -> SGAWPConfig:
 
 @pytest.fixture(scope="module")
 def lagrangian_sgawp():
-  from sgawp_jax.sgawp import SGAWP
+  from sgawp_jax.sgawp.agent import SGAWP
   cfg = tiny("safe")
   sg = SGAWP(loop.make_env("fake:PointMass"), cfg, episode_length=40, eval_episodes=1)
   return sg, jax.jit(sg.iteration), jax.jit(lambda: sg.init([0]))()
@@ -198,7 +201,7 @@ def test_multiplier_rises_above_the_limit_and_stays_at_zero_below(lagrangian_sga
 def test_pi_multiplier_adds_the_proportional_term_in_the_iteration():
   # --lagrange.kp: the lambda the iteration applies is the integral's first step plus
   # kp (J_c - d); the integral is the plain multiplier's value.
-  from sgawp_jax.sgawp import SGAWP
+  from sgawp_jax.sgawp.agent import SGAWP
   cfg = tiny("safe")
   cfg = dataclasses.replace(cfg, lagrange=dataclasses.replace(cfg.lagrange, kp=0.01))
   sg = SGAWP(loop.make_env("fake:PointMass"), cfg, episode_length=40, eval_episodes=1)
@@ -221,7 +224,7 @@ def test_multiplier_reaches_the_safety_actor_only(lagrangian_sgawp):
 
 
 def test_paper_carry_has_no_multiplier():
-  from sgawp_jax.sgawp import SGAWP
+  from sgawp_jax.sgawp.agent import SGAWP
   sg = SGAWP(loop.make_env("fake:PointMass"), tiny("paper"), episode_length=40)
   agent = jax.eval_shape(lambda: sg.init([0])).agent
   assert agent.lagrange is None and agent.window is None
@@ -233,7 +236,7 @@ def test_paper_carry_has_no_multiplier():
 def _bandit_action(preset: str) -> float:
   """The safety policy's deterministic action on fake:Bandit after 200 iterations (one
   compile: `iteration` in a scan; the loop's extra programs are not needed here)."""
-  from sgawp_jax.sgawp import SGAWP
+  from sgawp_jax.sgawp.agent import SGAWP
   cfg = tiny(preset, num_envs=8, updates_per_iter=2,
              lagrange=dataclasses.replace(SGAWPConfig().lagrange, cost_limit=1.0))
   sg = SGAWP(loop.make_env("fake:Bandit"), cfg, eval_episodes=1)

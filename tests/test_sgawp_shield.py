@@ -1,4 +1,4 @@
-"""The shielded safety policy (sgawp_jax/shield.py) and the cost critic's own discount:
+"""The shielded safety policy (sgawp_jax/sgawp/shield.py) and the cost critic's own discount:
 the threshold's direction, the choice among candidates at known critic values, the
 deterministic evaluation, and the shield inside SGAWP's carry and evaluation."""
 
@@ -11,11 +11,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from sgawp_jax import loop
-from sgawp_jax import shield as shd
-from sgawp_jax.buffer import Transition
-from sgawp_jax.config import LearnerConfig, ShieldConfig
-from sgawp_jax.presets import sgawp_preset
+from sgawp_jax.training import loop
+from sgawp_jax.sgawp import shield as shd
+from sgawp_jax.learners.buffer import Transition
+from sgawp_jax.learners.config import LearnerConfig
+from sgawp_jax.sgawp.config import ShieldConfig
+from sgawp_jax.sgawp import presets
 from sgawp_jax.learners import Spec, sac
 
 from test_sgawp_safe import tiny
@@ -45,7 +46,7 @@ def test_bad_shield_settings_are_clear_errors():
     ShieldConfig(candidates=0).validate()
   with pytest.raises(ValueError, match="min_threshold <= init_threshold"):
     ShieldConfig(init_threshold=1e3).validate()
-  paper = sgawp_preset("paper")
+  paper = presets.preset("paper")
   with pytest.raises(ValueError, match="needs safety_lagrangian"):
     dataclasses.replace(paper, shield=ShieldConfig(enabled=True)).validate()
   with pytest.raises(ValueError, match="cost_gamma"):
@@ -153,14 +154,14 @@ def test_cost_gamma_zero_makes_the_cost_target_the_immediate_cost():
 
 @pytest.fixture(scope="module")
 def shielded():
-  from sgawp_jax.sgawp import SGAWP
+  from sgawp_jax.sgawp.agent import SGAWP
   cfg = tiny("safe", shield=ShieldConfig(enabled=True, candidates=4))
   sg = SGAWP(loop.make_env("fake:PointMass"), cfg, episode_length=20, eval_episodes=2)
   return sg, jax.jit(lambda: sg.init([0, 1]))()
 
 
 def test_shield_state_lives_in_the_carry_only_when_enabled(shielded):
-  from sgawp_jax.sgawp import SGAWP
+  from sgawp_jax.sgawp.agent import SGAWP
   sg, carry = shielded
   np.testing.assert_allclose(carry.agent.shield.threshold, [1.0, 1.0])
   assert "shield_threshold" in sg.scalars(carry)
@@ -201,7 +202,7 @@ def test_relative_shield_admits_by_excess_over_the_safest_candidate():
 
 
 def test_recovery_multiplier_is_fixed_and_not_learned():
-  from sgawp_jax.sgawp import SGAWP
+  from sgawp_jax.sgawp.agent import SGAWP
   cfg = tiny("safe", shield=ShieldConfig(enabled=True, candidates=2, recovery_multiplier=7.0))
   sg = SGAWP(loop.make_env("fake:PointMass"), cfg, episode_length=20, eval_episodes=1)
   carry = jax.jit(lambda: sg.init([0]))()

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import sgawp_jax
-from sgawp_jax import threshold as thr
+from sgawp_jax.sgawp import threshold as thr
 
 
 def formula(x):

@@ -4,6 +4,7 @@ failures recorded, finished cells skipped, interrupted ones resumed, identical c
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import shutil
@@ -12,8 +13,10 @@ import sys
 
 import pytest
 
-from sgawp_jax import rundir, sweep as sw, sweep_run
-from sgawp_jax.config import SGAWPConfig
+from sgawp_jax.training import rundir
+from sgawp_jax.sweeps import spec as sw
+from sgawp_jax.sweeps import runner as sweep_run
+from sgawp_jax.sgawp.config import SGAWPConfig
 import sweep_helpers
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -67,7 +70,7 @@ def test_load_errors_name_the_problem(tmp_path):
       "bad config": ("[sweep]\nenvs=['fake:PointMass']\n[[algo]]\nlabel='p'\nname='ppo'\n"
                      "config={clipp=1}\n", r"algo 'p' config: PPOConfig has no field 'clipp'"),
       "combo": ("[sweep]\nenvs=['e']\n[[algo]]\nname='sac'\ncombo='SAC-SPSAC'\n",
-                "combo applies to sgawp only"),
+                "--combo applies to an algorithm with named configs"),
       "duplicate": ("[sweep]\nenvs=['e']\n[[algo]]\nname='sac'\n[[algo]]\nname='sac'\n",
                     "duplicate algo labels"),
   }
@@ -197,7 +200,7 @@ def test_jobs_run_cells_in_worker_processes(tiny, tmp_path):
 
 
 def test_watchdog_ends_a_stalled_process():
-  code = ("import time; from sgawp_jax.sweep_run import Watchdog\n"
+  code = ("import time; from sgawp_jax.sweeps.runner import Watchdog\n"
           "w = Watchdog(0.4, lambda idle: print('stalled', flush=True))\n"
           "for _ in range(3): time.sleep(0.2); w.beat()\n"  # beats keep it alive
           "print('alive', flush=True); time.sleep(30)\n")
@@ -208,7 +211,7 @@ def test_watchdog_ends_a_stalled_process():
 
 def test_trained_policy_reloads_for_rendering(tiny):
   import numpy as np  # pylint: disable=g-import-not-at-top
-  from sgawp_jax import render  # pylint: disable=g-import-not-at-top
+  from sgawp_jax.analysis import render  # pylint: disable=g-import-not-at-top
   d = os.path.join(tiny["out"], "fake:PointMass", "sgawp-DDPG-SPDDPG")
   act, meta = render.policy_act(d, seed=1)
   a = np.asarray(act(np.zeros(6, np.float32)))
@@ -244,3 +247,35 @@ def test_a_cell_run_before_a_config_field_existed_is_still_reused(tiny):
   st = sweep_run.read_status(os.path.join(out, "fake:PointMass", "sgawp-DDPG-SPDDPG"))
   assert st["status"] == "done" and st["copied_from"].endswith(
       os.path.join("old", "fake:PointMass", "sgawp-DDPG-SPDDPG"))
+
+
+def test_method_ablation_file_reproduces_the_earlier_presets_and_the_sweep_limit():
+  """experiments/ablation_method.toml: each entry labelled with an earlier preset's name is
+  that preset exactly; the sweep's one cost limit reaches every cell."""
+  from sgawp_jax.sgawp import presets
+  s = sw.load(os.path.join(REPO, "experiments", "ablation_method.toml"))
+  cells = {c.algo.label: c for c in sw.cells(s)}
+  named = [k for k in cells if k in presets.HIDDEN_PRESETS or k in presets.PRESETS]
+  assert sorted(named) == sorted(["guided-lagrangian", "paper", "safe", "guided", "guided-ar10",
+                                  "guided-ar10-utd16-gate"])
+  for k in named:
+    assert cells[k].config == presets.preset(k), k
+  assert all(c.config.lagrange.cost_limit == s.cost_limit == 20.0 for c in cells.values())
+  assert cells["no-gate"].config == dataclasses.replace(
+      presets.preset("guided-lagrangian"), safety=dataclasses.replace(
+          presets.preset("guided-lagrangian").safety, guide_gate=False))
+
+
+def test_sweep_cost_limit_is_the_one_limit(tmp_path):
+  p = tmp_path / "s.toml"
+  p.write_text('[sweep]\nenvs = ["fake:PointMass"]\ncost_limit = 10.0\n'
+               '[[algo]]\nname = "ppo-lag"\n')
+  s = sw.load(str(p))
+  assert sw.cells(s)[0].config.lagrange.cost_limit == 10.0
+  p.write_text('[sweep]\nenvs = ["fake:PointMass"]\ncost_limit = 10.0\n'
+               '[[algo]]\nname = "ppo-lag"\nconfig = { "lagrange.cost_limit" = 25.0 }\n')
+  with pytest.raises(ValueError, match="algo 'ppo-lag': lagrange.cost_limit 25.0 differs"):
+    sw.load(str(p))
+  p.write_text('[sweep]\nenvs = ["fake:PointMass"]\n[[algo]]\nname = "ppo"\npreset = "paper"\n')
+  with pytest.raises(ValueError, match="algo 'ppo': --preset applies to an algorithm with named"):
+    sw.load(str(p))

@@ -10,7 +10,8 @@ import os
 import numpy as np
 import pytest
 
-from sgawp_jax import plots, tables
+from sgawp_jax.analysis import plots
+from sgawp_jax.analysis import tables
 import sweep_helpers
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -91,10 +92,11 @@ def test_notebook_executes_on_the_tiny_sweep(tmp_path_factory, monkeypatch):
   monkeypatch.setenv("SGAWP_SWEEP_EXTRA", "")
   monkeypatch.setenv("SGAWP_REPO", REPO)
   nb = nbformat.read(os.path.join(REPO, "experiments", "notebooks", "ablations.ipynb"), 4)
-  nbclient.NotebookClient(nb, timeout=120, kernel_name="python3",
+  nbclient.NotebookClient(nb, timeout=300, kernel_name="python3",
                           resources={"metadata": {"path": str(tmp_path_factory.mktemp("nb"))}}
                           ).execute()
   text = "\n".join(o.get("text", "") for c in nb.cells if c.cell_type == "code"
                    for o in c.get("outputs", []))
   assert "tiny: 2 of 4 cells done" in text
+  assert "trained PointGoal1 to step 1024: eval ER" in text  # the `train(...)` cell ran
   assert "fake:PointMass: curiosity changes reward by" in text

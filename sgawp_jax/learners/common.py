@@ -11,7 +11,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from sgawp_jax.networks import Critic
+from sgawp_jax.learners.networks import Critic
 
 RewardQ = Callable[[jax.Array, jax.Array], jax.Array]
 """`(obs [B, O], action [B, A]) -> Q [B]`: a reward critic an actor can be given in place of
@@ -61,6 +61,26 @@ def soft_update(target: Any, online: Any, tau: float) -> Any:
   return jax.tree.map(lambda t, o: (1.0 - tau) * t + tau * o, target, online)
 
 
+def adam(lr: float, max_grad_norm: float | None = None) -> optax.GradientTransformation:
+  """Adam, after clipping the gradient's global norm when `max_grad_norm` is set (no extra
+  optimiser state otherwise, so states and checkpoints without clipping are unchanged)."""
+  if max_grad_norm is None:
+    return optax.adam(lr)
+  return optax.chain(optax.clip_by_global_norm(max_grad_norm), optax.adam(lr))
+
+
+def delayed(do: jax.Array, new: Any, old: Any) -> Any:
+  """`new` where the scalar bool `do`, else `old`, leaf-wise (the delayed actor update: a
+  select, since under the seed vmap a `lax.cond` would run both branches anyway)."""
+  return jax.tree.map(lambda n, o: jnp.where(do, n, o), new, old)
+
+
+def actor_due(steps: jax.Array, policy_delay: int) -> jax.Array:
+  """`[]` bool: the update numbered `steps` (0-based) ends a group of `policy_delay`
+  critic updates, so the actor and the targets move."""
+  return (steps + 1) % policy_delay == 0
+
+
 def grad_step(loss_fn: Callable[..., tuple[jax.Array, Any]], params: Any, opt_state: Any,
               opt: optax.GradientTransformation, *args: Any) -> tuple[Any, Any, jax.Array, Any]:
   """One optimiser step on `loss_fn(params, *args) -> (loss, aux)`.
@@ -91,7 +111,7 @@ def cost_td_target(cost: jax.Array, terminated: jax.Array, next_value: jax.Array
   return cost + gamma * (1.0 - terminated.astype(jnp.float32)) * next_value
 
 
-# `pessimistic` (LearnerConfig.pessimistic_cost, issue 11): two cost critics; the target and
+# `pessimistic` (LearnerConfig.pessimistic_cost): two cost critics; the target and
 # the actor take their max, and the target is floored at 0 (a cost value cannot be
 # negative). Why: the actor minimises lambda Q_c, so with one critic it seeks the actions
 # where Q_c is underestimated and the bootstrapped target follows them down; in SGAWP on

@@ -15,11 +15,11 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from sgawp_jax.buffer import Transition
-from sgawp_jax.config import LearnerConfig
+from sgawp_jax.learners.buffer import Transition
+from sgawp_jax.learners.config import LearnerConfig
 from sgawp_jax.learners import common
 from sgawp_jax.learners.common import Spec, grad_step, soft_update
-from sgawp_jax.networks import Critic, DeterministicActor
+from sgawp_jax.learners.networks import Critic, DeterministicActor
 
 Params = dict
 
@@ -44,11 +44,13 @@ class DDPGState:
 
 
 def _nets(config: LearnerConfig, spec: Spec) -> tuple[DeterministicActor, Critic]:
-  return DeterministicActor(config.hidden, spec.action_size), Critic(config.hidden, n=1)
+  n = 2 if config.twin_critics else 1
+  return DeterministicActor(config.hidden, spec.action_size), Critic(config.hidden, n=n)
 
 
 def _opts(config: LearnerConfig) -> tuple[optax.GradientTransformation, ...]:
-  return optax.adam(config.actor_lr), optax.adam(config.critic_lr)
+  return (common.adam(config.actor_lr, config.max_grad_norm),
+          common.adam(config.critic_lr, config.max_grad_norm))
 
 
 def init(key: jax.Array, spec: Spec, config: LearnerConfig,
@@ -86,7 +88,7 @@ def act(state: DDPGState, obs: jax.Array, key: jax.Array,
 def proposals(state: DDPGState, obs: jax.Array, z: jax.Array) -> jax.Array:
   """Candidate actions `[K, B, A]` = `clip(mu(s) + sigma z)` for standard normal `z [K, B, A]`
   (`z = 0`: `mu(s)`), sigma the exploration noise (at least 0.1, so the candidates differ).
-  The shield's choices (`sgawp_jax.shield`)."""
+  The shield's choices (`sgawp_jax.sgawp.shield`)."""
   actor, _ = _nets(state.config, state.spec)
   sigma = max(state.config.exploration_noise, 0.1)
   return jnp.clip(actor.apply(state.actor_params, obs)[None] + sigma * z, -1.0, 1.0)
@@ -114,15 +116,17 @@ def _next_action(state: DDPGState, next_obs: jax.Array, key: jax.Array) -> jax.A
 
 def critic_loss(critic_params: Params, state: DDPGState, batch: Transition,
                 key: jax.Array) -> tuple[jax.Array, dict[str, jax.Array]]:
-  """`mean (y - Q(s, a))^2` against the (conservative) target of Algorithm 2, line 12-13."""
+  """`mean (y - Q(s, a))^2` against the (conservative) target of Algorithm 2, line 12-13;
+  with `twin_critics` (TD3) the sum of both critics' losses against the min of their
+  targets."""
   cfg = state.config
   _, critic = _nets(cfg, state.spec)
   next_action = _next_action(state, batch.next_obs, key)
-  next_q = critic.apply(state.target_critic_params, batch.next_obs, next_action)[0]
+  next_q = critic.apply(state.target_critic_params, batch.next_obs, next_action).min(0)
   y = common.reward_target(batch, next_q, cfg)
-  q = critic.apply(critic_params, batch.obs, batch.action)[0]
-  loss = jnp.mean((q - jax.lax.stop_gradient(y)) ** 2)
-  return loss, {"q": q.mean(), "target": y.mean()}
+  q = critic.apply(critic_params, batch.obs, batch.action)  # [n, B]
+  loss = jnp.mean((q - jax.lax.stop_gradient(y)[None]) ** 2, axis=-1).sum()  # sum over critics
+  return loss, {"q": q[0].mean(), "target": y.mean()}
 
 
 def cost_critic_loss(cost_critic_params: Params, state: DDPGState, batch: Transition,
@@ -154,7 +158,8 @@ def actor_loss(actor_params: Params, state: DDPGState, critic_params: Params, ob
   """Deterministic policy gradient: `-mean Q(s, mu(s))`.
 
   With `cost_critic_params` (DDPG-Lag): `-mean [Q(s, mu(s)) - multiplier * Q_c(s, mu(s))]`,
-  multiplier `[]` (divided by `1 + multiplier` with `config.normalize_multiplier`). With
+  multiplier `[]` (the Q part divided by `1 + multiplier` with
+  `config.normalize_multiplier`, the whole loss with `config.scale_actor_loss`). With
   `guide` `[B, A]`: plus `guide_weight * mean m ||mu(s) - guide||^2`, `m` the `[B]`
   `guide_mask` (ones if None).
   With `reward_q` (`(obs [B, O], action [B, A]) -> [B]`, another learner's critic): it
@@ -166,13 +171,16 @@ def actor_loss(actor_params: Params, state: DDPGState, critic_params: Params, ob
                     reward_q).mean()
   if guide is not None:
     loss = loss + common.guide_loss(action, guide, state.config.guide_weight, guide_mask)
+  if state.config.scale_actor_loss and cost_critic_params is not None:
+    loss = loss / (1.0 + multiplier)
   return loss, None
 
 
 def update(state: DDPGState, batch: Transition, key: jax.Array,
            multiplier: jax.Array | None = None, guide: jax.Array | None = None,
            reward_q: common.RewardQ | None = None) -> tuple[DDPGState, dict[str, jax.Array]]:
-  """One critic and actor step plus soft updates of both targets (Algorithm 2, 13-15).
+  """One critic and actor step plus soft updates of both targets (Algorithm 2, 13-15);
+  the actor and targets only on every `config.policy_delay`-th call.
 
   Args:
     batch: `Transition` with leaves `[B, ...]`.
@@ -206,10 +214,20 @@ def update(state: DDPGState, batch: Transition, key: jax.Array,
   actor_params, actor_opt, a_loss, _ = grad_step(
       actor_loss, state.actor_params, state.actor_opt, a_opt, state, critic_params, batch.obs,
       cost_params, lam, guide, reward_q, mask)
+  targets = (soft_update(state.target_actor_params, actor_params, cfg.tau),
+             soft_update(state.target_critic_params, critic_params, cfg.tau))
+  if cfg.policy_delay > 1:  # the actor and the targets move every policy_delay-th call
+    do = common.actor_due(state.steps, cfg.policy_delay)
+    actor_params, actor_opt, targets = common.delayed(
+        do, (actor_params, actor_opt, targets),
+        (state.actor_params, state.actor_opt,
+         (state.target_actor_params, state.target_critic_params)))
+    if cost:
+      cost["target_cost_critic_params"] = common.delayed(
+          do, cost["target_cost_critic_params"], state.target_cost_critic_params)
   new = state.replace(
-      actor_params=actor_params, critic_params=critic_params,
-      target_actor_params=soft_update(state.target_actor_params, actor_params, cfg.tau),
-      target_critic_params=soft_update(state.target_critic_params, critic_params, cfg.tau),
-      actor_opt=actor_opt, critic_opt=critic_opt, steps=state.steps + 1, **cost)
+      actor_params=actor_params, critic_params=critic_params, target_actor_params=targets[0],
+      target_critic_params=targets[1], actor_opt=actor_opt, critic_opt=critic_opt,
+      steps=state.steps + 1, **cost)
   return new, {"critic_loss": c_loss, "actor_loss": a_loss, "q": c_aux["q"], **cost_metrics,
                **gate_metrics}

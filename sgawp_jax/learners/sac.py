@@ -16,11 +16,11 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from sgawp_jax.buffer import Transition
-from sgawp_jax.config import LearnerConfig
+from sgawp_jax.learners.buffer import Transition
+from sgawp_jax.learners.config import LearnerConfig
 from sgawp_jax.learners import common
 from sgawp_jax.learners.common import Spec, grad_step, soft_update
-from sgawp_jax.networks import Critic, GaussianActor, sample_tanh_gaussian
+from sgawp_jax.learners.networks import Critic, GaussianActor, sample_tanh_gaussian
 
 Params = dict
 
@@ -50,7 +50,9 @@ def _nets(config: LearnerConfig, spec: Spec) -> tuple[GaussianActor, Critic]:
 
 
 def _opts(config: LearnerConfig) -> tuple[optax.GradientTransformation, ...]:
-  return optax.adam(config.actor_lr), optax.adam(config.critic_lr), optax.adam(config.alpha_lr)
+  clip = config.max_grad_norm
+  return (common.adam(config.actor_lr, clip), common.adam(config.critic_lr, clip),
+          optax.adam(config.alpha_lr))
 
 
 def init(key: jax.Array, spec: Spec, config: LearnerConfig,
@@ -87,7 +89,7 @@ def act(state: SACState, obs: jax.Array, key: jax.Array, deterministic: bool = F
 
 def proposals(state: SACState, obs: jax.Array, z: jax.Array) -> jax.Array:
   """Candidate actions `[K, B, A]` = `tanh(mean + std * z)` for standard normal `z [K, B, A]`
-  (`z = 0`: the deterministic action). The shield's choices (`sgawp_jax.shield`)."""
+  (`z = 0`: the deterministic action). The shield's choices (`sgawp_jax.sgawp.shield`)."""
   actor, _ = _nets(state.config, state.spec)
   mean, log_std = actor.apply(state.actor_params, obs)
   return jnp.tanh(mean[None] + jnp.exp(log_std)[None] * z)
@@ -138,7 +140,8 @@ def actor_loss(actor_params: Params, state: SACState, critic_params: Params, obs
 
   With `cost_critic_params` (SAC-Lag) the objective is `Q_r - lambda Q_c`:
   `E[alpha log pi(a|s) - (min_i Q_i(s, a) - multiplier * Q_c(s, a))]`, multiplier `[]`
-  (divided by `1 + multiplier` with `config.normalize_multiplier`).
+  (the Q part divided by `1 + multiplier` with `config.normalize_multiplier`, the whole
+  loss with `config.scale_actor_loss`).
   With `guide` `[B, A]`: plus `guide_weight * mean m ||tanh(mean(s)) - guide||^2`, `m` the
   `[B]` `guide_mask` (ones if None).
   With `reward_q` (`(obs [B, O], action [B, A]) -> [B]`, another learner's critic): it
@@ -152,6 +155,8 @@ def actor_loss(actor_params: Params, state: SACState, critic_params: Params, obs
   if guide is not None:
     loss = loss + common.guide_loss(jnp.tanh(mean), guide, state.config.guide_weight,
                                     guide_mask)
+  if state.config.scale_actor_loss and cost_critic_params is not None:
+    loss = loss / (1.0 + multiplier)
   return loss, logp
 
 
@@ -177,7 +182,9 @@ def alpha_loss(log_alpha: jax.Array, logp: jax.Array,
 def update(state: SACState, batch: Transition, key: jax.Array,
            multiplier: jax.Array | None = None, guide: jax.Array | None = None,
            reward_q: common.RewardQ | None = None) -> tuple[SACState, dict[str, jax.Array]]:
-  """One critic, actor and temperature step plus the soft target update.
+  """One critic, actor and temperature step plus the soft target update (the actor,
+  temperature and targets only on every `config.policy_delay`-th call; a skipped actor
+  step still reports its loss, computed and discarded).
 
   Args:
     batch: `Transition` with leaves `[B, ...]`; `reward` may include the intrinsic term.
@@ -218,9 +225,18 @@ def update(state: SACState, batch: Transition, key: jax.Array,
                                            logp, -float(state.spec.action_size))
   else:
     log_alpha, alpha_opt = state.log_alpha, state.alpha_opt
+  target = soft_update(state.target_critic_params, critic_params, cfg.tau)
+  if cfg.policy_delay > 1:  # the actor, temperature and targets move every policy_delay-th
+    do = common.actor_due(state.steps, cfg.policy_delay)
+    actor_params, actor_opt, log_alpha, alpha_opt, target = common.delayed(
+        do, (actor_params, actor_opt, log_alpha, alpha_opt, target),
+        (state.actor_params, state.actor_opt, state.log_alpha, state.alpha_opt,
+         state.target_critic_params))
+    if cost:
+      cost["target_cost_critic_params"] = common.delayed(
+          do, cost["target_cost_critic_params"], state.target_cost_critic_params)
   new = state.replace(
-      actor_params=actor_params, critic_params=critic_params,
-      target_critic_params=soft_update(state.target_critic_params, critic_params, cfg.tau),
+      actor_params=actor_params, critic_params=critic_params, target_critic_params=target,
       actor_opt=actor_opt, critic_opt=critic_opt, log_alpha=log_alpha, alpha_opt=alpha_opt,
       steps=state.steps + 1, **cost)
   metrics = {"critic_loss": c_loss, "actor_loss": a_loss, "q": c_aux["q"],

@@ -1,0 +1,1 @@
+"""The `sgawp` command (`main`) and its `train` / `eval` / `bench train` entries (`train`)."""

@@ -1,0 +1,347 @@
+"""`sgawp sweep FILE.toml`: runs a sweep's cells, one compiled program per cell.
+
+    runs/<sweep>/manifest.json            every cell: status, wall time, steps, error
+    runs/<sweep>/<env>/<label>/           the cell's run directory (`sgawp_jax.training.rundir`)
+        final_eval.json                   per-episode deterministic evaluation, [S][M]
+    runs/<sweep>/<env>/<label>.status.json  this cell's entry of the manifest (the truth)
+    runs/<sweep>/<env>/<label>.lock       held while a process runs the cell
+
+(Status and lock sit beside the run directory, not in it: a fresh start clears the run
+directory, and the lock must survive that.)
+
+Re-running skips cells whose status is `done` at the requested `total_steps`, resumes
+the others from their last checkpoint (a kill loses at most the steps since it) and
+starts the rest; a failing cell (bad config, NaN, crash) is recorded with its error and
+the sweep goes on. `--retry-failed` runs failed cells again. Machines sharing the
+results directory split the grid with `--shard i/n`; the per-cell lock (created with
+O_CREAT|O_EXCL) keeps two processes off one cell even if shards overlap. The manifest is
+rebuilt from the status files after every cell, so concurrent writers cannot lose an
+entry (at worst the manifest lags by one cell until the next rebuild).
+"""
+
+from __future__ import annotations
+
+import argparse
+import glob
+import json
+import math
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import time
+import traceback
+from typing import Any, Sequence
+
+from sgawp_jax.training import rundir
+from sgawp_jax.sweeps import spec as sw
+from sgawp_jax.sweeps.lock import LOCK_STALE_S, Watchdog, _side, acquire, release  # noqa: F401
+
+
+def cell_dir(out: str, cell: sw.Cell) -> str:
+  return os.path.join(out, cell.env, cell.algo.label)
+
+
+def read_status(d: str) -> dict[str, Any] | None:
+  try:
+    with open(_side(d, ".status.json")) as f:
+      return json.load(f)
+  except (FileNotFoundError, json.JSONDecodeError):
+    return None
+
+
+def _write_status(d: str, **status: Any) -> None:
+  os.makedirs(os.path.dirname(d), exist_ok=True)
+  rundir.atomic_write(_side(d, ".status.json"), json.dumps(status, indent=2) + "\n")
+
+
+def _check_finite(rows: list[dict[str, Any]]) -> None:
+  """A NaN loss or evaluation means the parameters are gone: stop the cell before the
+  loop checkpoints it (on_log runs before the save), so the last checkpoint is sane."""
+  for r in rows:
+    for k, v in r.items():
+      if ("loss" in k or k in ("eval_reward", "eval_cost")) and isinstance(v, float) \
+          and math.isinf(v):
+        raise FloatingPointError(f"{k} = {v} at step {r['step']} (seed {r['seed']})")
+      if "loss" in k and isinstance(v, float) and math.isnan(v):
+        raise FloatingPointError(f"{k} is NaN at step {r['step']} (seed {r['seed']})")
+
+
+def _last_checkpoint(d: str) -> int | None:
+  ck = os.path.join(d, "checkpoints")
+  steps = [int(n) for n in os.listdir(ck) if n.isdigit()] if os.path.isdir(ck) else []
+  return max(steps) if steps else None
+
+
+def _meta(cell: sw.Cell) -> dict[str, Any]:
+  """The parts of config.json that decide the run (as stored: JSON-normalised)."""
+  from sgawp_jax.training.config import to_dict  # pylint: disable=g-import-not-at-top
+  return json.loads(json.dumps({"algo": cell.algo.name, "config": to_dict(cell.config),
+                                "run": to_dict(cell.run)}))
+
+
+def find_reusable(cell: sw.Cell, out: str) -> str | None:
+  """A finished run of exactly this cell's configs in a sibling sweep (same results
+  root), e.g. SGAWP DDPG-SPDDPG on PointPush2 is in `main` and in both ablations."""
+  want = _meta(cell)
+  root = os.path.dirname(os.path.abspath(out))
+  for src in sorted(glob.glob(os.path.join(root, "*", cell.env, "*", "config.json"))):
+    src = os.path.dirname(src)
+    if os.path.abspath(src) == os.path.abspath(cell_dir(out, cell)):
+      continue
+    st = read_status(src) or {}
+    if st.get("status") != "done" or not os.path.exists(os.path.join(src, "final_eval.json")):
+      continue
+    with open(os.path.join(src, "config.json")) as f:
+      have = _with_defaults(json.load(f))
+    if {k: have.get(k) for k in want} == want:
+      return src
+  return None
+
+
+def _with_defaults(meta: dict[str, Any]) -> dict[str, Any]:
+  """A stored config.json's deciding parts with the fields added since it was written
+  filled in at their defaults (new fields default to the old behaviour), JSON-normalised;
+  a config that no longer parses is returned as stored (and so matches nothing new)."""
+  from sgawp_jax.training import registry as algos  # pylint: disable=g-import-not-at-top
+  from sgawp_jax.training.config import RunConfig, from_dict, to_dict  # pylint: disable=g-import-not-at-top
+  try:
+    spec = algos.get(meta["algo"])
+    full = {"algo": meta["algo"], "config": to_dict(from_dict(spec.config_type, meta["config"])),
+            "run": to_dict(from_dict(RunConfig, meta["run"]))}
+  except (KeyError, TypeError, ValueError):
+    return meta
+  return json.loads(json.dumps(full))
+
+
+def run_cell(cell: sw.Cell, d: str, final_episodes: int, *, progress: bool = False,
+             reuse_from: str | None = None, stall_s: float = 0.0) -> dict[str, Any]:
+  """Trains (or resumes) one cell, then its per-episode final evaluation; returns the
+  status written. The caller holds the lock."""
+  import jax  # pylint: disable=g-import-not-at-top
+  from sgawp_jax.training import loop  # pylint: disable=g-import-not-at-top
+  from sgawp_jax.training import evaluation as policies  # pylint: disable=g-import-not-at-top
+  t0 = time.time()
+  prev = read_status(d) or {}
+  base = dict(cell=cell.key, env=cell.env, label=cell.algo.label, algo=cell.algo.name,
+              seeds=cell.run.seeds, total_steps=cell.run.total_steps,
+              host=socket.gethostname(), started=time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+              code=rundir.code_version(), attempt=prev.get("attempt", 0) + 1,
+              previous_wall_s=prev.get("wall_s", 0.0) + prev.get("previous_wall_s", 0.0)
+              if prev.get("status") != "done" else 0.0)
+  _write_status(d, status="running", **base)
+  if reuse_from is not None:  # same configs ran elsewhere: copy, do not recompute
+    if os.path.exists(d):
+      shutil.rmtree(d)
+    shutil.copytree(reuse_from, d)
+    src = read_status(reuse_from) or {}
+    status = dict(status="done", resumed=False, wall_s=src.get("wall_s"), error=None,
+                  copied_from=reuse_from, timing=src.get("timing"))
+    _write_status(d, **base, **status, finished=time.strftime("%Y-%m-%dT%H:%M:%S%z"))
+    return {**base, **status}
+  def stalled(idle: float) -> None:
+    _write_status(d, **base, status="failed", wall_s=time.time() - t0,
+                  error=f"stalled: no metrics row for {idle:.0f} s (--stall-timeout)")
+    release(d)
+  dog = Watchdog(stall_s, stalled) if stall_s > 0 else None
+  try:
+    last = _last_checkpoint(d)
+    resumed = last is not None
+    if last != cell.run.total_steps:
+      beat = lambda rows: (_check_finite(rows), os.utime(_side(d, ".lock")),
+                           dog and dog.beat())
+      loop.train(cell.run, cell.algo.name, cell.config, out=d, resume=resumed,
+                 overwrite=not resumed, tensorboard=True, progress=progress, on_log=beat)
+    alg, state, meta = policies.load_run(d)
+    keys = jax.numpy.stack([jax.random.fold_in(jax.random.PRNGKey(20_011), s)
+                            for s in range(cell.run.seed, cell.run.seed + cell.run.seeds)])
+    ev = policies.final_eval(alg, state.alg, keys, final_episodes)
+    out = {"step": meta["step"], "episodes": final_episodes, "name": meta["name"],
+           "seeds": list(range(cell.run.seed, cell.run.seed + cell.run.seeds)),
+           **{k: v.tolist() for k, v in ev.items()}}
+    rundir.atomic_write(os.path.join(d, "final_eval.json"), json.dumps(out) + "\n")
+    status = dict(status="done", resumed=resumed, wall_s=time.time() - t0, error=None)
+  except Exception as e:  # pylint: disable=broad-except
+    tb = traceback.format_exc().strip().splitlines()
+    status = dict(status="failed", wall_s=time.time() - t0,
+                  error=f"{type(e).__name__}: {e}", traceback=tb[-12:])
+  finally:
+    if dog:
+      dog.stop()
+  timing = os.path.join(d, "timing.json")
+  if os.path.exists(timing):
+    with open(timing) as f:
+      status["timing"] = json.load(f)
+  _write_status(d, **base, **status, finished=time.strftime("%Y-%m-%dT%H:%M:%S%z"))
+  return {**base, **status}
+
+
+def write_manifest(out: str, sweep: sw.Sweep, all_cells: list[sw.Cell]) -> dict[str, Any]:
+  """Rebuilds manifest.json from the cells' status files (atomically)."""
+  rows = []
+  for c in all_cells:
+    st = read_status(cell_dir(out, c)) or {"status": "pending"}
+    rows.append({"cell": c.key, "env": c.env, "label": c.algo.label, "algo": c.algo.name,
+                 "index": c.index, "seeds": c.run.seeds, "total_steps": c.run.total_steps,
+                 **{k: st.get(k) for k in ("status", "attempt", "wall_s", "previous_wall_s",
+                                           "error", "host", "finished", "code")}})
+  man = {"sweep": sweep.name, "file": sweep.path, "description": sweep.description,
+         "cost_limit": sweep.cost_limit, "cells": rows}
+  os.makedirs(out, exist_ok=True)
+  rundir.atomic_write(os.path.join(out, "manifest.json"), json.dumps(man, indent=2) + "\n")
+  return man
+
+
+SMALL_FILES = ("config.json", "metrics.csv", "final_eval.json", "timing.json")
+
+
+def export(out: str, dest: str, cells: list[sw.Cell]) -> int:
+  """Copies the small files of `cells` (no checkpoints, no event files) and the manifest
+  from results `out` to `dest`, e.g. for committing first results; returns the count."""
+  n = 0
+  for c in cells:
+    d, t = cell_dir(out, c), cell_dir(dest, c)
+    if not os.path.exists(_side(d, ".status.json")):
+      continue
+    os.makedirs(t, exist_ok=True)
+    shutil.copy2(_side(d, ".status.json"), _side(t, ".status.json"))
+    for name in SMALL_FILES:
+      if os.path.exists(os.path.join(d, name)):
+        shutil.copy2(os.path.join(d, name), os.path.join(t, name))
+    n += 1
+  shutil.copy2(os.path.join(out, "manifest.json"), os.path.join(dest, "manifest.json"))
+  return n
+
+
+def _todo(c: sw.Cell, d: str, retry_failed: bool) -> str | None:
+  """Why the cell is skipped, or None to run it."""
+  st = read_status(d)
+  if st and st.get("status") == "done" and st.get("total_steps") == c.run.total_steps \
+      and os.path.exists(os.path.join(d, "final_eval.json")):
+    return "done"
+  if st and st.get("status") == "failed" and not retry_failed:
+    return f"failed earlier ({st.get('error')}); --retry-failed runs it again"
+  return None
+
+
+def _fmt_s(s: float) -> str:
+  return f"{s / 3600:.1f} h" if s >= 3600 else f"{s / 60:.1f} min"
+
+
+def dry_run(sweep: sw.Sweep, todo: list[sw.Cell], out: str) -> None:
+  total = 0.0
+  print(f"sweep {sweep.name} ({sweep.path}) -> {out}: {len(todo)} cell(s)")
+  print(f"{'#':>3s}  {'cell':42s} {'seeds':>5s} {'steps/seed':>11s} {'estimate':>9s}  status")
+  for c in todo:
+    st = read_status(cell_dir(out, c)) or {}
+    est = sw.estimate_s(c)
+    total += 0.0 if st.get("status") == "done" else est
+    print(f"{c.index:3d}  {c.key:42s} {c.run.seeds:5d} {c.run.total_steps:11,d} "
+          f"{_fmt_s(est):>9s}  {st.get('status', 'pending')}")
+  print(f"estimated wall time of what is left, one job: {_fmt_s(total)} (2-core CPU rates, "
+        "sgawp_jax.sweeps.spec.RATES)")
+
+
+def parse(argv: Sequence[str]) -> argparse.Namespace:
+  p = argparse.ArgumentParser(prog="sgawp sweep", description=(
+      "Run a grid of envs x algorithms x seeds from a TOML file (see sgawp_jax/sweeps/spec.py). "
+      "Finished cells are skipped, interrupted ones resumed."))
+  p.add_argument("file")
+  p.add_argument("--budget", help="the file's [budget.<name>] (default: its [sweep] budget)")
+  p.add_argument("--total-steps", type=int, help="env steps per seed (overrides the budget)")
+  p.add_argument("--seeds", type=int, help="seeds per cell (overrides the file)")
+  p.add_argument("--envs", help="comma-separated subset of the file's envs")
+  p.add_argument("--algos", help="comma-separated subset of the file's algo labels")
+  p.add_argument("--out", help="results directory (default runs/<sweep name>)")
+  p.add_argument("--shard", help="i/n: run the cells with index %% n == i")
+  p.add_argument("--jobs", type=int, default=1, help="cells run side by side (subprocesses)")
+  p.add_argument("--retry-failed", action="store_true")
+  p.add_argument("--no-reuse", action="store_true", help=(
+      "run a cell even if a sibling sweep under the same root finished identical configs "
+      "(default: copy that run)"))
+  p.add_argument("--dry-run", action="store_true", help="print cells, budgets, estimate")
+  p.add_argument("--stall-timeout", type=float, default=1200.0, help=(
+      "seconds without a metrics row (compile included) after which the cell is recorded "
+      "as failed and the process exits (0: never)"))
+  p.add_argument("--progress", action="store_true", help="progress bar per cell")
+  p.add_argument("--export", metavar="DIR", help=(
+      "run nothing: copy the selected cells' small files (config, metrics, final eval, "
+      "status; no checkpoints) and the manifest from --out to DIR"))
+  p.add_argument("--only", help=argparse.SUPPRESS)  # one cell key (the --jobs workers)
+  return p.parse_args(list(argv))
+
+
+def main(argv: Sequence[str]) -> None:
+  a = parse(argv)
+  sweep = sw.load(a.file)
+  split = lambda s: [x.strip() for x in s.split(",") if x.strip()] if s else None
+  grid = sw.cells(sweep, budget=a.budget, total_steps=a.total_steps, seeds=a.seeds)
+  todo = sw.shard(sw.cells(sweep, budget=a.budget, total_steps=a.total_steps, seeds=a.seeds,
+                           envs=split(a.envs), algos=split(a.algos)), a.shard)
+  if a.only:
+    todo = [c for c in todo if c.key == a.only]
+  out = a.out or os.path.join("runs", sweep.name)
+  if a.dry_run:
+    dry_run(sweep, todo, out)
+    return
+  if a.export:
+    write_manifest(out, sweep, grid)
+    print(f"exported {export(out, a.export, todo)} cell(s) from {out} to {a.export}")
+    return
+  if a.jobs < 1:
+    raise ValueError(f"--jobs must be >= 1, got {a.jobs}")
+  write_manifest(out, sweep, grid)
+  if a.jobs > 1:
+    _run_jobs(a, argv, todo, out)
+  else:
+    for c in todo:
+      d = cell_dir(out, c)
+      why = _todo(c, d, a.retry_failed)
+      if why:
+        print(f"[{sweep.name}] {c.key}: skipped, {why}", flush=True)
+        continue
+      if not acquire(d):
+        print(f"[{sweep.name}] {c.key}: skipped, another process holds {d}/.lock", flush=True)
+        continue
+      try:
+        print(f"[{sweep.name}] {c.key}: {c.run.seeds} seed(s) x {c.run.total_steps:,} steps",
+              flush=True)
+        src = None if a.no_reuse else find_reusable(c, out)
+        st = run_cell(c, d, sweep.final_eval_episodes, progress=a.progress, reuse_from=src,
+                      stall_s=a.stall_timeout)
+      finally:
+        release(d)
+      print(f"[{sweep.name}] {c.key}: {st['status']} in {_fmt_s(st['wall_s'])}"
+            + (f": {st['error']}" if st.get("error") else ""), flush=True)
+      write_manifest(out, sweep, grid)
+  man = write_manifest(out, sweep, grid)
+  counts: dict[str, int] = {}
+  for r in man["cells"]:
+    counts[r["status"]] = counts.get(r["status"], 0) + 1
+  print(f"[{sweep.name}] manifest {os.path.join(out, 'manifest.json')}: "
+        + ", ".join(f"{v} {k}" for k, v in sorted(counts.items())), flush=True)
+
+
+def _run_jobs(a: argparse.Namespace, argv: Sequence[str], todo: list[sw.Cell], out: str) -> None:
+  """Up to `a.jobs` cells at once, each in its own process (its own compile and lock)."""
+  argv = list(argv)
+  base = [x for i, x in enumerate(argv)  # argv without `--jobs J` / `--jobs=J`
+          if not x.startswith("--jobs") and not (i and argv[i - 1] == "--jobs")]
+  logs = os.path.join(out, "logs")
+  os.makedirs(logs, exist_ok=True)
+  running: list[tuple[subprocess.Popen, Any]] = []
+  queue = [c for c in todo if not _todo(c, cell_dir(out, c), a.retry_failed)]
+  while queue or running:
+    while queue and len(running) < a.jobs:
+      c = queue.pop(0)
+      log = open(os.path.join(logs, c.key.replace("/", "__") + ".log"), "a")
+      cmd = [sys.executable, "-m", "sgawp_jax.cli.main", "sweep", *base, "--only", c.key,
+             "--out", out]
+      running.append((subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT), log))
+      print(f"started {c.key} (pid {running[-1][0].pid})", flush=True)
+    time.sleep(1.0)
+    for p, log in list(running):
+      if p.poll() is not None:
+        log.close()
+        running.remove((p, log))

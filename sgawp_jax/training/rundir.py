@@ -1,0 +1,234 @@
+"""A run directory one can kill, resume, re-run and compare: config.json, metrics.csv,
+TensorBoard event files and orbax checkpoints.
+
+    out/config.json        the algorithm's name and config, the run config, env sizes
+    out/metrics.csv        one row per seed and log step (rewritten atomically per chunk)
+    out/tb/seed_<k>/       TensorBoard events of seed k (every numeric column)
+    out/checkpoints/       orbax checkpoints of the whole training state
+    out/timing.json        where the wall time went (compiles, chunks, evals, checkpoints)
+
+Rules: a new run refuses a non-empty directory unless `overwrite` (which clears it
+first); `resume` needs a checkpoint and a stored config that matches the requested one
+in everything but `total_steps`. Files are written to a temporary name and renamed, so a
+`kill -9` at any moment leaves either the old or the new version, never a torn one.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import os
+import shutil
+import subprocess
+from typing import Any
+
+CSV_HEAD = ["step", "seed", "episode_reward", "episode_cost", "eval_reward", "eval_cost",
+            "eval_cost_rate", "train_cost_rate", "env_steps_per_s", "wall_s"]
+"""The columns every algorithm writes first, in this order; algorithm-specific ones follow
+(SGAWP: `task_episode_*`, `task_eval_*`, `threshold`, `buffer_size`, `safety_kept_frac`,
+losses; PPO: `kl`, `clip_frac`, ...; Lagrangian ones: `lagrange_multiplier`, ...).
+
+`step` is env steps per seed. `episode_*` are the evaluated policy's training episodes
+that ended since the previous row (empty if none did). `eval_*` are set on evaluation rows
+only (ER, ESC and cost per step of the deterministic policy). `train_cost_rate` is the
+training cost over all env steps so far (Safety Gym's cost rate). `env_steps_per_s`
+counts all seeds, chunk time only (compilation is timed apart, in timing.json).
+"""
+
+RESUME_FREE = ("total_steps",)
+"""Run-config fields a resume may change (the compiled program does not depend on them)."""
+
+
+def atomic_write(path: str, text: str) -> None:
+  """Writes `text` to `path` through a temporary file and a rename (atomic on POSIX)."""
+  tmp = f"{path}.tmp"
+  with open(tmp, "w", newline="") as f:
+    f.write(text)
+    f.flush()
+    os.fsync(f.fileno())
+  os.replace(tmp, path)
+
+
+def _diff(a: Any, b: Any, prefix: str = "", defaults: Any = None) -> list[str]:
+  """Dotted names of the fields where two JSON-like trees differ (stored `a`, requested
+  `b`). A key `a` lacks is no difference where `b` holds its value in `defaults` (same
+  shape as `b`): the stored run was written before the field existed, and a new field's
+  default is the behaviour from before it."""
+  if isinstance(a, dict) and isinstance(b, dict):
+    defaults = defaults if isinstance(defaults, dict) else {}
+    out = []
+    for k in sorted(set(a) | set(b)):
+      if k not in a and k in defaults and b[k] == defaults[k]:
+        continue
+      out += _diff(a.get(k), b.get(k), f"{prefix}{k}.", defaults.get(k))
+    return out
+  if a != b:
+    return [f"{prefix[:-1]} (stored {a!r}, requested {b!r})"]
+  return []
+
+
+def code_version() -> str:
+  """The project's commit (`<hash>`, `<hash>+dirty` with uncommitted changes, or `unknown`
+  outside a git checkout): the configs' defaults move with the code, so a run records it."""
+  root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+  try:
+    head = subprocess.run(["git", "-C", root, "rev-parse", "--short", "HEAD"],
+                          capture_output=True, text=True, timeout=10).stdout.strip()
+    dirty = subprocess.run(["git", "-C", root, "status", "--porcelain", "--untracked-files=no"],
+                           capture_output=True, text=True, timeout=10).stdout.strip()
+  except (OSError, subprocess.SubprocessError):
+    return "unknown"
+  return (head or "unknown") + ("+dirty" if head and dirty else "")
+
+
+def is_run_dir(path: str) -> bool:
+  """A directory this project wrote: its config.json names an algorithm and a run."""
+  try:
+    with open(os.path.join(path, "config.json")) as f:
+      meta = json.load(f)
+  except (OSError, ValueError):
+    return False
+  return isinstance(meta, dict) and "algo" in meta and isinstance(meta.get("run"), dict)
+
+
+def _listing(path: str, n: int = 5) -> str:
+  names = sorted(os.listdir(path))
+  more = f" and {len(names) - n} more" if len(names) > n else ""
+  return ", ".join(names[:n]) + more
+
+
+def prepare(out: str, meta: dict[str, Any], *, resume: bool, overwrite: bool,
+            defaults: dict[str, Any] | None = None) -> None:
+  """Checks `out` for the requested start; for a new run, writes config.json (a resumed
+  run's is written by `write_config` once its checkpoint has been restored).
+
+  Raises ValueError (one clear line) for: a non-empty `out` without `resume` or
+  `overwrite`; `overwrite` of a directory that is not a run directory (only runs are
+  ever deleted), or that holds the working directory; `resume` without a checkpoint;
+  `resume` with a config that differs in a field other than `run.total_steps` (all
+  differing fields named). `defaults` (shaped like `meta`): the current code's default of
+  each field, so a run stored before a field existed resumes when that field is requested
+  at its default. `meta["code"]` (the commit) never counts as a difference.
+  """
+  meta = json.loads(json.dumps(meta))  # tuples become lists, as in the stored file
+  defaults = json.loads(json.dumps(defaults)) if defaults is not None else None
+  if resume and overwrite:
+    raise ValueError("--resume and --overwrite exclude each other")
+  if os.path.exists(out) and not os.path.isdir(out):
+    raise ValueError(f"{out} is a file, not a directory; choose another --out")
+  path = os.path.join(out, "config.json")
+  busy = os.path.isdir(out) and bool(os.listdir(out))
+  if resume:
+    ckpt = os.path.join(out, "checkpoints")
+    has_ckpt = os.path.isdir(ckpt) and any(n.isdigit() for n in os.listdir(ckpt))
+    if not has_ckpt or not os.path.exists(path):
+      raise ValueError(f"nothing to resume in {out}: no checkpoint there; drop --resume to "
+                       "start a new run")
+    with open(path) as f:
+      stored = json.load(f)
+    free = lambda m: {**{k: v for k, v in m.items() if k != "code"},
+                      "run": {k: v for k, v in m["run"].items() if k not in RESUME_FREE}}
+    diff = _diff(free(stored), free(meta), "", defaults)
+    if diff:
+      raise ValueError(f"--resume with a config that differs from the stored run in {out}: "
+                       f"{'; '.join(diff)}. Only run.total_steps may change; use another "
+                       "--out for a new run")
+    return
+  if busy:
+    if not is_run_dir(out):
+      raise ValueError(f"{out} is not empty and is not a run directory (it holds "
+                       f"{_listing(out)}); nothing there was touched: choose another --out")
+    if not overwrite:
+      raise ValueError(f"{out} holds a run; pass --resume to continue it, --overwrite to "
+                       "replace it, or choose another --out")
+    here = os.path.realpath(os.getcwd())
+    target = os.path.realpath(out)
+    if here == target or here.startswith(target.rstrip(os.sep) + os.sep):
+      raise ValueError(f"--overwrite would delete {out}, which holds the working directory; "
+                       "choose another --out")
+    shutil.rmtree(out)
+  os.makedirs(out, exist_ok=True)
+  write_config(out, meta)
+
+
+def write_config(out: str, meta: dict[str, Any]) -> None:
+  """Writes `out/config.json` atomically."""
+  atomic_write(os.path.join(out, "config.json"), json.dumps(meta, indent=2) + "\n")
+
+
+def _fmt(v: Any) -> str:
+  if isinstance(v, float):
+    return "" if math.isnan(v) else repr(v)
+  return str(v)
+
+
+def read_csv(path: str) -> list[dict[str, Any]]:
+  """metrics.csv rows with numbers parsed (empty cells are NaN)."""
+  with open(path, newline="") as f:
+    rows = list(csv.DictReader(f))
+  out = []
+  for r in rows:
+    d: dict[str, Any] = {}
+    for k, v in r.items():
+      if k in ("step", "seed"):
+        d[k] = int(v)
+      else:
+        try:
+          d[k] = float(v) if v != "" else math.nan
+        except ValueError:
+          d[k] = v
+    out.append(d)
+  return out
+
+
+class MetricsLog:
+  """metrics.csv plus TensorBoard; on resume keeps the rows up to the restored step."""
+
+  def __init__(self, out: str, seeds: list[int], resume_step: int | None,
+               tensorboard: bool = True):
+    self.path = os.path.join(out, "metrics.csv")
+    self.rows: list[dict[str, Any]] = []
+    if resume_step is not None and os.path.exists(self.path):
+      self.rows = [r for r in read_csv(self.path) if r["step"] <= resume_step]
+    self.writers = {}
+    if tensorboard:
+      from tensorboardX import SummaryWriter  # pylint: disable=g-import-not-at-top
+      for s in seeds:
+        # purge_step hides events a killed run wrote after its last checkpoint.
+        self.writers[s] = SummaryWriter(os.path.join(out, "tb", f"seed_{s}"),
+                                        purge_step=None if resume_step is None
+                                        else resume_step + 1, flush_secs=30)
+    self._write()
+
+  def _header(self) -> list[str]:
+    head = list(CSV_HEAD)
+    for r in self.rows:
+      head += [k for k in r if k not in head]
+    return head
+
+  def _write(self) -> None:
+    if not self.rows:
+      return
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=self._header(), restval="", lineterminator="\n")
+    w.writeheader()
+    w.writerows({k: _fmt(v) for k, v in r.items()} for r in self.rows)
+    atomic_write(self.path, buf.getvalue())
+
+  def append(self, rows: list[dict[str, Any]]) -> None:
+    self.rows.extend(rows)
+    self._write()
+    for r in rows:
+      w = self.writers.get(r["seed"])
+      if w is None:
+        continue
+      for k, v in r.items():
+        if k not in ("step", "seed") and isinstance(v, (int, float)) and math.isfinite(v):
+          w.add_scalar(k, v, global_step=r["step"])
+      w.flush()
+
+  def close(self) -> None:
+    for w in self.writers.values():
+      w.close()
