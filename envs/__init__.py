@@ -17,8 +17,21 @@ import os as _os
 _os.environ.setdefault("MJX_WARP_ENABLED", "0")
 import contextlib as _contextlib
 import io as _io
-with _contextlib.redirect_stdout(_io.StringIO()):
-  from mujoco import mjx as _mjx  # noqa: F401
+# Physics needs no OpenGL: `mujoco` is imported with its GL context disabled, so that a
+# MUJOCO_GL naming a missing library (osmesa without libOSMesa) cannot break `import
+# envs`. Rendering (`sgawp_jax.analysis.render.gl_backend`) installs the context it finds
+# and reads MUJOCO_GL itself; the variable is restored for it.
+_gl = _os.environ.get("MUJOCO_GL")
+_os.environ["MUJOCO_GL"] = "disable"
+try:
+  with _contextlib.redirect_stdout(_io.StringIO()):
+    import mujoco as _mujoco  # noqa: F401
+    from mujoco import mjx as _mjx  # noqa: F401
+finally:
+  if _gl is None:
+    del _os.environ["MUJOCO_GL"]
+  else:
+    _os.environ["MUJOCO_GL"] = _gl
 
 from envs.base import SafetyEnv
 from envs.registry import TaskConfig, names, resolve, with_overrides

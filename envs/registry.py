@@ -166,7 +166,11 @@ def resolve(name: str) -> TaskConfig:
     valid = ", ".join(names())
     aliases = ("Safety<Name>-v0 aliases (e.g. SafetyPointGoal2-v0) are accepted too, and "
                "DoggoHalf<Task><Level> for Safety-Gymnasium's half-scale Doggo")
-    raise ValueError(f"unknown env {name!r}; valid names: {valid} ({aliases})")
+    import difflib  # pylint: disable=g-import-not-at-top
+    close = difflib.get_close_matches(str(name).removeprefix("Safety").removesuffix("-v0"),
+                                      names(), n=1, cutoff=0.6)
+    hint = f"did you mean {close[0]}? " if close else ""
+    raise ValueError(f"unknown env {name!r}; {hint}valid names: {valid} ({aliases})")
   robot, task, level = match.group(1), match.group(2), int(match.group(3))
   return _level_table(robot, task, level)
 

@@ -13,14 +13,14 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
-from sgawp_jax.training.config import RunConfig
+from sgawp_jax.training.config import RunConfig, check_numbers
 
 
 def train(env: str = "PointGoal2", *, algo: str = "sgawp", preset: str | None = None,
           combo: str | None = None, config: Any = None, overrides: dict[str, Any] | None = None,
           total_steps: int = 200_000, seeds: int = 1, seed: int = 0, out: str | None = None,
-          resume: bool = False, overwrite: bool = False, progress: bool = False,
-          tensorboard: bool = True, **run: Any) -> list[dict[str, Any]]:
+          resume: bool = False, resume_step: int | None = None, overwrite: bool = False,
+          progress: bool = False, tensorboard: bool = True, **run: Any) -> list[dict[str, Any]]:
   """Trains `algo` on `env` and returns every metrics row (one dict per seed and row).
 
   Args:
@@ -30,7 +30,12 @@ def train(env: str = "PointGoal2", *, algo: str = "sgawp", preset: str | None = 
     config: a whole config of the algorithm's class instead (then no preset or combo).
     overrides: dotted field overrides, e.g. `{"lagrange.cost_limit": 25.0}`.
     total_steps, seeds, seed, **run: `RunConfig` fields (`log_every`, `eval_episodes`, ...).
-    out: run directory (None: nothing is written); `resume` / `overwrite` as in the CLI.
+    out: run directory (None: nothing is written); `resume`, `resume_step`, `overwrite` as
+      in the CLI.
+
+  Raises:
+    ValueError: a bad name or value (every number is checked); TrainingDiverged: a loss or
+    parameter became non-finite (the checkpoints hold only states from before it).
   """
   from sgawp_jax.sweeps.spec import override  # pylint: disable=g-import-not-at-top
   from sgawp_jax.training import loop, registry  # pylint: disable=g-import-not-at-top
@@ -39,10 +44,12 @@ def train(env: str = "PointGoal2", *, algo: str = "sgawp", preset: str | None = 
   cfg = config if config is not None else registry.resolve(algo, combo=combo, preset=preset)
   if overrides:
     cfg = override(cfg, dict(overrides), "overrides")
+  check_numbers(cfg)
   cfg.validate()
   rc = RunConfig(env=env, total_steps=total_steps, seeds=seeds, seed=seed)
   rc = dataclasses.replace(rc, **run) if run else rc
-  return loop.train(rc, algo, cfg, out=out, resume=resume, overwrite=overwrite,
+  return loop.train(rc, algo, cfg, out=out, resume=resume, resume_step=resume_step,
+                    overwrite=overwrite,
                     tensorboard=tensorboard, progress=progress)
 
 

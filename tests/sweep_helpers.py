@@ -64,7 +64,7 @@ def write_file(directory: str, text: str = TINY, name: str = "tiny.toml") -> str
 
 
 def tiny_sweep(tmp_path_factory: Any) -> dict[str, Any]:
-  """`{"file", "out", "stdout"}` of the tiny sweep, run on first use."""
+  """`{"file", "out", "stdout", "exit_code"}` of the tiny sweep, run on first use."""
   if not _CACHE:
     import contextlib
     import io
@@ -73,7 +73,11 @@ def tiny_sweep(tmp_path_factory: Any) -> dict[str, Any]:
     path = write_file(base)
     out = os.path.join(base, "runs", "tiny")
     buf = io.StringIO()
-    with contextlib.redirect_stdout(buf):
-      sweep_run.main([path, "--out", out])
-    _CACHE.update(file=path, out=out, stdout=buf.getvalue())
+    code = 0
+    with contextlib.redirect_stdout(buf), contextlib.redirect_stderr(io.StringIO()):
+      try:
+        sweep_run.main([path, "--out", out])
+      except SystemExit as e:  # the fake:Nope cells fail: the sweep says so in its exit
+        code = e.code
+    _CACHE.update(file=path, out=out, stdout=buf.getvalue(), exit_code=code)
   return _CACHE

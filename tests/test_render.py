@@ -1,9 +1,12 @@
 """Offscreen rendering: a few frames of a short PointButton2 episode (every object kind
-but vases and pillars), the video writers, and the error without any GL backend."""
+but vases and pillars), the video writers, the error without any GL backend, and
+the GL fallback and MUJOCO_GL handling in fresh processes."""
 
 from __future__ import annotations
 
-import importlib
+import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -55,15 +58,59 @@ def test_frames_of_a_short_episode(backend, tmp_path):
 
 
 def test_no_backend_says_what_to_install(monkeypatch):
-  real = importlib.import_module
-
-  def no_gl(name, *a, **k):
-    if name in ("mujoco.egl", "mujoco.osmesa"):
-      raise ImportError(f"no {name}")
-    return real(name, *a, **k)
-
   monkeypatch.setattr(render, "_BACKEND", "")
   monkeypatch.delenv("MUJOCO_GL", raising=False)
-  monkeypatch.setattr(render.importlib, "import_module", no_gl)
-  with pytest.raises(render.RenderUnavailable, match=r"apt-get install -y libegl1.*libosmesa6"):
+  monkeypatch.setattr(render, "probe", lambda name: f"no {name} here")
+  monkeypatch.delitem(sys.modules, "OpenGL", raising=False)  # as in a process not bound yet
+  with pytest.raises(render.RenderUnavailable, match=r"apt-get install -y libegl1.*libosmesa6"
+                                                     r".*Tried: egl: no egl here; osmesa: no "
+                                                     r"osmesa here"):
     render.gl_backend()
+
+
+_CHOOSE = """
+import envs  # imports mujoco (with GL off) before rendering is asked for
+import mujoco
+from sgawp_jax.analysis import render
+model = envs.make("PointGoal1").mj_model  # physics needs no GL
+data = mujoco.MjData(model)
+mujoco.mj_step(model, data)
+print("stepped", bool(data.time > 0))
+try:
+  print("chose", render.gl_backend())
+except render.RenderUnavailable as e:
+  print("none", e)
+"""
+
+
+def _choose(**env):
+  full = {**os.environ, **env}
+  full.pop("MUJOCO_GL", None) if "MUJOCO_GL" not in env else None
+  r = subprocess.run([sys.executable, "-c", _CHOOSE], capture_output=True, text=True,
+                     env=full, timeout=300)
+  assert r.returncode == 0, r.stderr[-2000:]
+  lines = r.stdout.strip().splitlines()
+  assert "stepped True" in lines, r.stdout
+  return lines[-1]
+
+
+def test_egl_failure_falls_back_to_osmesa_in_a_fresh_process():
+  """EGL made unusable (no vendor library): OSMesa is then tried on its own PyOpenGL
+  bindings, and chosen where libOSMesa is installed."""
+  out = _choose(__EGL_VENDOR_LIBRARY_FILENAMES="/nonexistent.json")
+  osmesa_ok = render.probe("osmesa") is None
+  if osmesa_ok:
+    assert out == "chose osmesa"
+  else:
+    assert out.startswith("none") and "egl: " in out and "osmesa: " in out, out
+    assert "apt-get install -y libosmesa6" in out
+
+
+def test_a_missing_gl_named_by_mujoco_gl_breaks_only_rendering():
+  """MUJOCO_GL=osmesa without libOSMesa: envs import and step (and so training and
+  evaluation run); rendering says what to install."""
+  if render.probe("osmesa") is None:
+    pytest.skip("libOSMesa is installed here: MUJOCO_GL=osmesa works")
+  out = _choose(MUJOCO_GL="osmesa")
+  assert out.startswith("none") and "Tried: osmesa: " in out and "libosmesa6" in out, out
+

@@ -140,9 +140,13 @@ def test_sweep_runs_records_failures_and_writes_results(tiny):
 
 
 def test_rerun_skips_done_and_failed_cells(tiny, capsys):
-  sweep_run.main([tiny["file"], "--out", tiny["out"]])
-  out = capsys.readouterr().out
-  assert out.count("skipped, done") == 2 and "failed earlier" in out
+  assert tiny["exit_code"] == 1  # cells failed: the first run exited non-zero, after all ran
+  with pytest.raises(SystemExit) as e:
+    sweep_run.main([tiny["file"], "--out", tiny["out"]])
+  assert e.value.code == 1
+  cap = capsys.readouterr()
+  assert cap.out.count("skipped, done") == 2 and "failed earlier" in cap.out
+  assert "2 cell(s) failed: fake:Nope/sgawp-DDPG-SPDDPG" in cap.err
 
 
 def test_interrupted_cell_resumes_from_its_checkpoint(tiny, tmp_path, capsys):
@@ -184,8 +188,9 @@ def test_jobs_run_cells_in_worker_processes(tiny, tmp_path):
   cells are cheap (they fail at make_env), so this times the process path, not training."""
   out = str(tmp_path / "tiny")
   shutil.copytree(tiny["out"], out)
-  sweep_run.main([tiny["file"], "--out", out, "--envs", "fake:Nope", "--retry-failed",
-                  "--jobs", "2"])
+  with pytest.raises(SystemExit):  # the fake:Nope cells fail again
+    sweep_run.main([tiny["file"], "--out", out, "--envs", "fake:Nope", "--retry-failed",
+                    "--jobs", "2"])
   logs = sorted(os.listdir(os.path.join(out, "logs")))
   assert logs == ["fake:Nope__sgawp-DDPG-SPDDPG-nocuriosity.log",
                   "fake:Nope__sgawp-DDPG-SPDDPG.log"]

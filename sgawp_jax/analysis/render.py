@@ -13,8 +13,8 @@ holding the nearest few objects) are hidden: drawing from the layout shows every
 where the task has it, on either physics backend (`qpos`/`mocap_*` are the same fields
 on `mjx.Data` and the C backend's `CData`).
 
-GL: `MUJOCO_GL` if set, else EGL, then OSMesa; with neither, `RenderUnavailable` says
-what to install.
+GL: `MUJOCO_GL` if set, else EGL, then OSMesa (each probed in a fresh process); with
+neither, `RenderUnavailable` says what to install. Nothing but rendering needs GL.
 """
 
 from __future__ import annotations
@@ -43,29 +43,66 @@ INSTALL_HINT = ("offscreen rendering needs EGL or OSMesa: `apt-get install -y li
                 "retry (or set MUJOCO_GL to a backend that works)")
 
 
+_PROBE = """
+import os, sys
+name = sys.argv[1]
+os.environ["MUJOCO_GL"] = os.environ["PYOPENGL_PLATFORM"] = name
+import importlib
+ctx = importlib.import_module("mujoco." + name).GLContext(16, 16)
+ctx.make_current()
+ctx.free()
+"""
+
+
+def probe(name: str) -> str | None:
+  """None if GL backend `name` makes a context in a fresh process, else why not.
+
+  A fresh process because PyOpenGL binds its platform (`PYOPENGL_PLATFORM`) once, on its
+  first import: after a failed EGL attempt in this process an OSMesa attempt would still
+  run on EGL's bindings, so the fallback could never work in-process.
+  """
+  import subprocess  # pylint: disable=g-import-not-at-top
+  try:
+    r = subprocess.run([sys.executable, "-c", _PROBE, name], capture_output=True, text=True,
+                       timeout=60)
+  except (OSError, subprocess.SubprocessError) as e:
+    return f"{type(e).__name__}: {e}"
+  if r.returncode == 0:
+    return None
+  lines = [x for x in r.stderr.strip().splitlines() if x.strip()]
+  return lines[-1] if lines else f"exit {r.returncode}"
+
+
 def gl_backend() -> str:
   """Selects a working GL backend and returns its name; RenderUnavailable if none works.
 
-  `mujoco` binds its GL context class when first imported (envs imports it long before
-  us, usually with no MUJOCO_GL set, i.e. GLFW, which needs a display), so the chosen
-  backend's class is installed into `mujoco.rendering.classic.gl_context` by hand.
+  Candidates: `MUJOCO_GL` if it names one, else EGL then OSMesa; each is tried in a fresh
+  process (`probe`) and the first that works is loaded here. `mujoco` binds its GL context
+  class when first imported (envs imports it with GL disabled), so the chosen backend's
+  class is installed into `mujoco.rendering.classic.gl_context` by hand.
   """
   global _BACKEND
   if _BACKEND:
     return _BACKEND
   want = os.environ.get("MUJOCO_GL", "").lower()
   tried = [want] if want in ("egl", "osmesa", "glfw") else ["egl", "osmesa"]
+  if "OpenGL" in sys.modules:  # PyOpenGL is bound already: only its platform can work
+    bound = os.environ.get("PYOPENGL_PLATFORM", "").lower()
+    tried = [n for n in tried if n == bound] or tried[:1]
   errors = []
   for name in tried:
-    if "OpenGL" not in sys.modules:  # PyOpenGL picks its platform once, on import
-      os.environ["PYOPENGL_PLATFORM"] = name
-    try:
-      cls = importlib.import_module(f"mujoco.{name}").GLContext
-      ctx = cls(16, 16)
-      ctx.make_current()
-      ctx.free()
-    except Exception as e:  # pylint: disable=broad-except  (any load failure: try the next)
-      errors.append(f"{name}: {type(e).__name__}: {e}")
+    why = probe(name)
+    if why is None:
+      try:
+        os.environ["PYOPENGL_PLATFORM"] = name
+        cls = importlib.import_module(f"mujoco.{name}").GLContext
+        ctx = cls(16, 16)
+        ctx.make_current()
+        ctx.free()
+      except Exception as e:  # pylint: disable=broad-except
+        why = f"{type(e).__name__}: {e}"
+    if why is not None:
+      errors.append(f"{name}: {why}")
       continue
     for mod in ("mujoco.rendering.classic.gl_context", "mujoco.gl_context"):
       if mod in sys.modules:

@@ -11,8 +11,9 @@ Commands:
   plot           learning curves (Figs. 5, 6) and box plots (Figs. 7, 8) of a sweep
   render         video of one episode of a trained run's policy (mp4 or gif)
 
-Options: --version prints the version. Bad input is one line on stderr (exit 2); an
-error inside the program prints its traceback (exit 1).
+Options: --version prints the version. Bad input is one line on stderr (exit 2); a
+diverged run, or a file that cannot be written, one line (exit 1); an error inside the
+program prints its traceback (exit 1).
 """
 
 from __future__ import annotations
@@ -183,6 +184,17 @@ def main(argv: Sequence[str] | None = None) -> int:
       raise
     print(f"sgawp {cmd}: error: {e}", file=sys.stderr)
     return 2
+  except FloatingPointError as e:  # a diverged run (training.loop.TrainingDiverged)
+    print(f"sgawp {cmd}: {e}", file=sys.stderr)
+    return 1
+  except OSError as e:  # a file that cannot be written or read: full disk, read-only, ...
+    where = f" {e.filename}:" if getattr(e, "filename", None) else ""
+    print(f"sgawp {cmd}: error:{where} {e.strerror or e}", file=sys.stderr)
+    if type(e).__name__ == "CheckpointWriteError":  # its writer threads would print on
+      sys.stdout.flush()
+      sys.stderr.flush()
+      os._exit(1)
+    return 1
   return 0
 
 

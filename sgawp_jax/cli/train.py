@@ -26,7 +26,7 @@ import tyro
 
 from sgawp_jax.cli import helptext as ht
 from sgawp_jax.training import registry
-from sgawp_jax.training.config import RunConfig
+from sgawp_jax.training.config import RunConfig, check_numbers
 from sgawp_jax.training.evaluation import evaluate_run, final_line
 
 AlgoName = Literal[tuple(registry.names())]  # type: ignore[valid-type]
@@ -50,6 +50,9 @@ class Output:
   resume: bool = False
   """Continue from the last checkpoint in --out (the config must match but for
   --total-steps)."""
+  resume_step: int | None = None
+  """With --resume: the checkpoint step to continue from (default: the newest readable
+  one); later checkpoints are kept aside as <step>.replaced."""
   overwrite: bool = False
   """Replace the run in --out (only a run directory is ever cleared)."""
   tensorboard: bool = True
@@ -143,6 +146,7 @@ def parse_train(argv: Sequence[str]) -> Any:
   cmd = tyro.cli(cmd_t, args=list(argv), prog="sgawp train", description=_DOC,
                  default=cmd_t(algo=name, config=default))
   cfg, o = cmd.config, cmd.output
+  check_numbers(cfg)
   cfg.validate()
   return dataclasses.replace(cmd, config=cfg,
                              output=dataclasses.replace(o, out=o.out or f"runs/{name}"))
@@ -159,7 +163,8 @@ def train_main(argv: Sequence[str]) -> None:
     distributed.train_command(cmd)
     return
   from sgawp_jax.training.loop import train  # pylint: disable=g-import-not-at-top
-  rows = train(cmd.run, cmd.algo, cmd.config, out=o.out, resume=o.resume, overwrite=o.overwrite,
+  rows = train(cmd.run, cmd.algo, cmd.config, out=o.out, resume=o.resume,
+               resume_step=o.resume_step, overwrite=o.overwrite,
                tensorboard=o.tensorboard, progress=o.progress,
                devices=devices.count(o.devices))
   last = [r for r in rows if r["step"] == rows[-1]["step"]] if rows else []

@@ -24,7 +24,6 @@ from __future__ import annotations
 import argparse
 import glob
 import json
-import math
 import os
 import shutil
 import socket
@@ -54,18 +53,6 @@ def read_status(d: str) -> dict[str, Any] | None:
 def _write_status(d: str, **status: Any) -> None:
   os.makedirs(os.path.dirname(d), exist_ok=True)
   rundir.atomic_write(_side(d, ".status.json"), json.dumps(status, indent=2) + "\n")
-
-
-def _check_finite(rows: list[dict[str, Any]]) -> None:
-  """A NaN loss or evaluation means the parameters are gone: stop the cell before the
-  loop checkpoints it (on_log runs before the save), so the last checkpoint is sane."""
-  for r in rows:
-    for k, v in r.items():
-      if ("loss" in k or k in ("eval_reward", "eval_cost")) and isinstance(v, float) \
-          and math.isinf(v):
-        raise FloatingPointError(f"{k} = {v} at step {r['step']} (seed {r['seed']})")
-      if "loss" in k and isinstance(v, float) and math.isnan(v):
-        raise FloatingPointError(f"{k} is NaN at step {r['step']} (seed {r['seed']})")
 
 
 def _last_checkpoint(d: str) -> int | None:
@@ -149,8 +136,9 @@ def run_cell(cell: sw.Cell, d: str, final_episodes: int, *, progress: bool = Fal
     last = _last_checkpoint(d)
     resumed = last is not None
     if last != cell.run.total_steps:
-      beat = lambda rows: (_check_finite(rows), os.utime(_side(d, ".lock")),
-                           dog and dog.beat())
+      # A loss or parameter that turns non-finite stops the run inside `train`
+      # (TrainingDiverged) before it is checkpointed: the cell is recorded as failed.
+      beat = lambda rows: (os.utime(_side(d, ".lock")), dog and dog.beat())
       loop.train(cell.run, cell.algo.name, cell.config, out=d, resume=resumed,
                  overwrite=not resumed, tensorboard=True, progress=progress, on_log=beat)
     alg, state, meta = policies.load_run(d)
@@ -321,6 +309,13 @@ def main(argv: Sequence[str]) -> None:
     counts[r["status"]] = counts.get(r["status"], 0) + 1
   print(f"[{sweep.name}] manifest {os.path.join(out, 'manifest.json')}: "
         + ", ".join(f"{v} {k}" for k, v in sorted(counts.items())), flush=True)
+  mine = {c.key for c in todo}
+  failed = [r["cell"] for r in man["cells"] if r["cell"] in mine and r["status"] == "failed"]
+  if failed:
+    print(f"[{sweep.name}] {len(failed)} cell(s) failed: {', '.join(failed[:5])}"
+          f"{' ...' if len(failed) > 5 else ''} (errors in manifest.json; --retry-failed "
+          "runs them again)", file=sys.stderr, flush=True)
+    raise SystemExit(1)
 
 
 def _run_jobs(a: argparse.Namespace, argv: Sequence[str], todo: list[sw.Cell], out: str) -> None:

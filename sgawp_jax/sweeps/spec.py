@@ -40,7 +40,7 @@ import typing
 from dataclasses import dataclass, field
 from typing import Any
 
-from sgawp_jax.training.config import RunConfig
+from sgawp_jax.training.config import RunConfig, check_numbers
 
 SWEEP_KEYS = {"name", "envs", "seeds", "budget", "final_eval_episodes", "description",
               "cost_limit"}
@@ -172,6 +172,7 @@ def algo_config(entry: AlgoEntry, cost_limit: float | None = None) -> Any:
     flat["lagrange.cost_limit"] = float(cost_limit)
   cfg = override(cfg, flat, f"{where} config")
   try:
+    check_numbers(cfg)
     cfg.validate()
   except ValueError as e:
     raise ValueError(f"{where}: {e}") from e
@@ -276,13 +277,20 @@ def cells(sweep: Sweep, *, budget: str | None = None, total_steps: int | None = 
     if (envs and env not in envs) or (algos and a.label not in algos) or \
         (a.envs is not None and env not in a.envs):
       continue
-    cfg = algo_config(a, sweep.cost_limit)
+    try:
+      cfg = algo_config(a, sweep.cost_limit)
+    except ValueError as e:
+      raise ValueError(f"{sweep.path} [[algo]] {e}") from e
     flat = {**sweep.budgets.get(budget, {}), **a.run, "env": env,
             "seeds": seeds or sweep.seeds}
     if total_steps is not None:
       flat["total_steps"] = total_steps
-    run = fit_run(_run_config(flat, f"cell {env}/{a.label} run"), steps_per_iter(cfg))
-    run.validate(steps_per_iter(cfg))
+    where = f"{sweep.path} cell {env}/{a.label}"
+    run = fit_run(_run_config(flat, f"{where} run"), steps_per_iter(cfg))
+    try:
+      run.validate(steps_per_iter(cfg))
+    except ValueError as e:
+      raise ValueError(f"{where}: {e}") from e
     out.append(Cell(index=i, env=env, algo=a, run=run, config=cfg))
   return out
 

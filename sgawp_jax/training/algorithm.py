@@ -137,6 +137,7 @@ class EvalCarry:
   ret: jax.Array
   cost: jax.Array
   length: jax.Array
+  broken: jax.Array  # bool: the policy emitted a non-finite action in this episode
 
 
 Policy = tuple[Callable[[Any, jax.Array], jax.Array], Any]
@@ -160,6 +161,7 @@ def evaluate_policies(env: Any, policies: dict[str, Policy], keys: jax.Array, ep
     `[S]` each, per prefix: `<prefix>_reward` (mean ER), `<prefix>_cost` (mean ESC),
     `<prefix>_cost_rate` (cost per step), `<prefix>_length`; with `per_episode` also
     `<prefix>_episode_rewards` and `<prefix>_episode_costs`, `[S, M]` (for box plots).
+    An episode in which the policy emitted a non-finite action counts NaN return and cost.
   """
   s, p = keys.shape[0], len(policies)
   # A step of an action-repeat env is `k` env steps: lengths and rates stay in env steps.
@@ -173,20 +175,27 @@ def evaluate_policies(env: Any, policies: dict[str, Policy], keys: jax.Array, ep
     a = jnp.stack([jax.vmap(act)(params, c.env.obs[i]) for i, (act, params) in enumerate(acts)])
     n = unflat(step_flat(env, flat(c.env), flat(a)), p)
     alive_f = c.alive.astype(jnp.float32)
+    # The env replaces a non-finite action by zero (the robot stands still and collects no
+    # cost), so a diverged policy would read as perfectly safe: its episode is marked.
+    bad = ~jnp.all(jnp.isfinite(a), axis=-1) & c.alive
     return EvalCarry(env=n, alive=c.alive & ~n.done, ret=c.ret + alive_f * n.reward,
-                     cost=c.cost + alive_f * n.cost, length=c.length + k * alive_f), None
+                     cost=c.cost + alive_f * n.cost, length=c.length + k * alive_f,
+                     broken=c.broken | bad), None
 
   init = EvalCarry(env=state, alive=jnp.ones((p, s, episodes), bool), ret=zeros, cost=zeros,
-                   length=zeros)
+                   length=zeros, broken=jnp.zeros((p, s, episodes), bool))
   out, _ = jax.lax.scan(body, init, None, length=episode_length)
+  # An episode of a non-finite policy has no return and no cost: NaN, never 0.
+  ret = jnp.where(out.broken, jnp.nan, out.ret)
+  cost = jnp.where(out.broken, jnp.nan, out.cost)
   res = {}
   for i, prefix in enumerate(policies):
-    res[f"{prefix}_reward"] = out.ret[i].mean(-1)
-    res[f"{prefix}_cost"] = out.cost[i].mean(-1)
-    res[f"{prefix}_cost_rate"] = out.cost[i].sum(-1) / jnp.maximum(out.length[i].sum(-1), 1.0)
+    res[f"{prefix}_reward"] = ret[i].mean(-1)
+    res[f"{prefix}_cost"] = cost[i].mean(-1)
+    res[f"{prefix}_cost_rate"] = cost[i].sum(-1) / jnp.maximum(out.length[i].sum(-1), 1.0)
     res[f"{prefix}_length"] = out.length[i].mean(-1)
     if per_episode:
-      res[f"{prefix}_episode_rewards"], res[f"{prefix}_episode_costs"] = out.ret[i], out.cost[i]
+      res[f"{prefix}_episode_rewards"], res[f"{prefix}_episode_costs"] = ret[i], cost[i]
   return res
 
 

@@ -94,3 +94,28 @@ def from_dict(cls: type, d: dict[str, Any]) -> Any:
       v = tuple(v)
     kw[k] = v
   return cls(**kw)
+
+
+def check_numbers(cfg: Any, where: str = "") -> None:
+  """ValueError naming the field for a NaN or infinite number anywhere in a (nested)
+  config, or a learning rate (a field named `lr` or `*_lr`) that is not positive.
+
+  Range checks of single fields live in each config's `validate`; this one covers every
+  number, so that a comparison written `x <= 0` (which NaN passes) cannot let one through.
+  """
+  import math  # pylint: disable=g-import-not-at-top
+  if not dataclasses.is_dataclass(cfg):
+    return
+  for f in dataclasses.fields(cfg):
+    v, name = getattr(cfg, f.name), f"{where}{f.name}"
+    if dataclasses.is_dataclass(v):
+      check_numbers(v, name + ".")
+      continue
+    values = v if isinstance(v, (tuple, list)) else (v,)
+    for x in values:
+      if isinstance(x, bool) or not isinstance(x, (int, float)):
+        continue
+      if not math.isfinite(x):
+        raise ValueError(f"{name} must be a finite number, got {v}")
+      if (f.name == "lr" or f.name.endswith("_lr")) and not x > 0:
+        raise ValueError(f"{name} (a learning rate) must be positive, got {v}")

@@ -15,6 +15,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import sys
 from typing import Any
 
 import jax
@@ -79,16 +80,23 @@ def load_trainer(run_dir: str, step: int | None = None, *, episode_len: int | No
   if episode_len is not None:
     run = dataclasses.replace(run, episode_length=episode_len)
   cfg = from_dict(spec.config_type, meta["config"])
+  ck_dir = os.path.join(run_dir, "checkpoints")
+  if not (os.path.isdir(ck_dir) and any(n.isdigit() for n in os.listdir(ck_dir))):
+    # Checked before the manager is made: it would create the folder.
+    raise ValueError(f"{run_dir} has no checkpoint to load (no {ck_dir}/<step>)")
   env = env if env is not None else make_env(run.env, run.episode_length)
   alg = spec.build(env, cfg, episode_length=run.episode_length, eval_episodes=eval_episodes)
   trainer = Trainer(alg, run)
-  ckpt = Checkpointer(os.path.join(run_dir, "checkpoints"), run.max_to_keep, meta)
+  ckpt = Checkpointer(ck_dir, run.max_to_keep, meta)
   try:
     state, step = ckpt.restore(trainer.abstract_state(), step)
   except FileNotFoundError as e:
     raise ValueError(str(e)) from e
   finally:
     ckpt.close()
+  for s, why in getattr(ckpt, "skipped", []):
+    print(f"checkpoint at step {s} in {run_dir} is unreadable ({why}); loaded step {step}",
+          file=sys.stderr)
   return trainer, state, {**meta, "step": step}
 
 

@@ -34,8 +34,21 @@ from flax import struct
 from sgawp_jax.training import registry as algos
 from sgawp_jax.training import rundir
 from sgawp_jax.training.algorithm import Report
-from sgawp_jax.training.checkpoint import Checkpointer
-from sgawp_jax.training.config import RunConfig, to_dict
+from sgawp_jax.training.checkpoint import Checkpointer, leaf_paths
+from sgawp_jax.training.config import RunConfig, check_numbers, to_dict
+
+
+class TrainingDiverged(FloatingPointError):
+  """A loss or a learned parameter became NaN or infinite; the step of the chunk that saw
+  it is not checkpointed, so the newest checkpoint holds the last finite state."""
+
+
+def _learned(path: str) -> bool:
+  """The carry leaves a divergence shows in: network parameters, the entropy temperature
+  and the multiplier (not buffers, env states or trackers, whose infinities are meant)."""
+  parts = path.split("/")
+  return (any(p.endswith("params") for p in parts) or parts[-1] == "log_alpha"
+          or path.endswith("lagrange/value"))
 
 
 @struct.dataclass
@@ -57,6 +70,10 @@ def make_env(name: str, episode_length: int | None = None) -> Any:
   return envs.make(name)
 
 
+FINITE = "__finite"
+"""The chunk row's key of the learned leaves' finiteness flags (not a metrics column)."""
+
+
 def _zeros_like(tree: Any) -> Any:
   return jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), tree)
 
@@ -65,6 +82,7 @@ class Trainer:
   """The compiled programs of one (algorithm, run) pair; `total_steps` may vary."""
 
   def __init__(self, alg: Any, run: RunConfig, devices: int | None = None):
+    check_numbers(getattr(alg, "config", None))
     run.validate(alg.steps_per_iter)
     _check_budget(run.total_steps, alg)
     self.alg, self.run = alg, run
@@ -84,6 +102,10 @@ class Trainer:
     self.chunk = jax.jit(self._chunk, donate_argnums=0)
     self.evaluate = jax.jit(self._evaluate)
     self._compiled: dict[str, tuple[Any, float]] = {}
+    # Indices (in leaf order) and names of the learned leaves checked after every chunk.
+    flat = leaf_paths(self.abstract_state().alg)
+    self._watched = [(i, p) for i, (p, x) in enumerate(flat)
+                     if _learned(p) and jnp.issubdtype(x.dtype, jnp.floating)]
 
   def compiled(self, name: str, *args: Any) -> tuple[Any, float]:
     """AOT-compiled program `name` for `args` and its compile seconds (0 when reused):
@@ -135,10 +157,33 @@ class Trainer:
       row[f"{name}_episode_reward"], row[f"{name}_episode_cost"] = ep.means()
     row.update(self.alg.scalars(alg))
     row.update({k.replace("/", "_"): v / n for k, v in sums.metrics.items()})
+    leaves = jax.tree.leaves(alg)
+    s = len(self.seeds)
+    # `[L, S]`: learned leaf i of seed s is finite everywhere.
+    row[FINITE] = jnp.stack([jnp.isfinite(leaves[i]).reshape(s, -1).all(1)
+                             for i, _ in self._watched]) if self._watched else jnp.ones((0, s), bool)
     return self._place(state), self._gather(row)
+
+  def divergence(self, step: int, row: dict[str, Any]) -> str | None:
+    """What became non-finite in a chunk's host row (a loss or a learned leaf), or None."""
+    for k, v in row.items():
+      if "loss" in k and k != FINITE and not all(math.isfinite(float(x)) for x in v):
+        i = next(j for j, x in enumerate(v) if not math.isfinite(float(x)))
+        return f"{k} = {float(v[i])} at step {step} (seed {self.seeds[i]})"
+    for (_, name), ok in zip(self._watched, row[FINITE]):
+      if not ok.all():
+        return (f"parameter {name} is not finite at step {step} "
+                f"(seed {self.seeds[int(ok.argmin())]})")
+    return None
 
   def _evaluate(self, state: TrainState, keys: jax.Array) -> dict[str, jax.Array]:
     return self._gather(self.alg.evaluate(state.alg, keys))
+
+  @property
+  def eval_columns(self) -> tuple[str, ...]:
+    """Every column an evaluation writes (left empty on rows without one)."""
+    return tuple(dict.fromkeys(("eval_reward", "eval_cost", "eval_cost_rate",
+                                *self.eval_names)))
 
   @property
   def eval_names(self) -> list[str]:
@@ -165,6 +210,42 @@ class Trainer:
     if not out or out[-1] != last:
       out.append(last)
     return [b for b in out if b > self.alg.warmup_iters] or [max(last, self.alg.warmup_iters)]
+
+
+def _resume(ckpt: Checkpointer, trainer: Trainer, out: str, meta: dict[str, Any],
+            defaults: dict[str, Any], step: int | None) -> tuple[TrainState, int]:
+  """Restores `out`'s checkpoint and checks it against the requested run: its own stored
+  config (config.json may have been edited since) and metrics.csv's reach."""
+  import sys  # pylint: disable=g-import-not-at-top
+  try:
+    state, step = ckpt.restore(trainer.abstract_state(), step)
+  except FileNotFoundError as e:
+    raise ValueError(str(e)) from e
+  for s in [s for s in ckpt.steps() if s > step and s not in dict(ckpt.skipped)]:
+    kept = ckpt.set_aside(s, "replaced")  # --resume-step: the run from `step` rewrites it
+    print(f"resuming from step {step}: the later checkpoint {s} is kept as "
+          f"{os.path.basename(kept)}", file=sys.stderr)
+  for s, why in ckpt.skipped:
+    kept = ckpt.set_aside(s)
+    print(f"checkpoint at step {s} in {out} is unreadable ({why}); resuming from step "
+          f"{step} instead (the unreadable one is kept as {os.path.basename(kept)})",
+          file=sys.stderr)
+  stored = {k: ckpt.restored_meta.get(k) for k in ("algo", "config", "run")}
+  diff = rundir.config_diff(stored, meta, defaults)
+  if diff:
+    raise ValueError(f"the checkpoint at step {step} in {out} was written by another run "
+                     f"config than the one requested: {'; '.join(diff)} (was config.json "
+                     "edited?); use another --out for a new run")
+  path = os.path.join(out, "metrics.csv")
+  seen = {(r["step"], r["seed"]) for r in rundir.read_csv(path)} if os.path.exists(path) else set()
+  reach = [max((st for st, sd in seen if sd == seed), default=0) for seed in trainer.seeds]
+  if min(reach) < step:
+    print(f"metrics.csv in {out} reaches step {min(reach)} only, the checkpoint step "
+          f"{step}: the rows in between are lost and the file continues from step {step}",
+          file=sys.stderr)
+  if trainer.placement:  # restored on one device; the programs expect the mesh
+    state = trainer.placement.put(state)
+  return state, step
 
 
 def _check_budget(total_steps: int, alg: Any) -> None:
@@ -206,7 +287,7 @@ def _host_rows(trainer: Trainer, step: int, row: dict[str, Any], ev: dict[str, A
 
 def train(run: RunConfig, algo: str = "sgawp", config: Any = None, *, env: Any = None,
           trainer: Trainer | None = None, out: str | None = None, resume: bool = False,
-          overwrite: bool = False, tensorboard: bool = True, progress: bool = True,
+          resume_step: int | None = None, overwrite: bool = False, tensorboard: bool = True, progress: bool = True,
           on_log: Callable[[list[dict[str, Any]]], None] | None = None,
           devices: int | None = None) -> list[dict[str, Any]]:
   """Runs (or resumes) one training run; returns every metrics row (also written to `out`).
@@ -222,6 +303,12 @@ def train(run: RunConfig, algo: str = "sgawp", config: Any = None, *, env: Any =
       None: the default device, as before. Results do not depend on it beyond float noise.
     out: run directory (config.json, metrics.csv, tb/, checkpoints/; see `rundir`); None
       writes nothing and allows no `resume`.
+    resume: continue `out` from its newest readable checkpoint (an unreadable newer one
+      is skipped, with a note on stderr), or from `resume_step`.
+
+  Raises:
+    TrainingDiverged: a loss or learned parameter became non-finite (nothing after the
+      last finite state is checkpointed).
   """
   spec = algos.get(algo)
   config = spec.default() if config is None else config
@@ -242,15 +329,15 @@ def train(run: RunConfig, algo: str = "sgawp", config: Any = None, *, env: Any =
           "action_size": raw.action_size if raw is not None else None,
           "code": rundir.code_version()}
   timing, t0 = Timing(), time.time()
-  state, resume_step, ckpt, log = None, None, None, None
+  if resume_step is not None and not resume:
+    raise ValueError("resume_step needs resume")
+  state, ckpt, log = None, None, None
   if out is not None:
-    rundir.prepare(out, meta, resume=resume, overwrite=overwrite,
-                   defaults={"config": to_dict(type(config)())})
+    defaults = {"config": to_dict(type(config)())}
+    rundir.prepare(out, meta, resume=resume, overwrite=overwrite, defaults=defaults)
     ckpt = Checkpointer(os.path.join(out, "checkpoints"), run.max_to_keep, meta)
     if resume:
-      state, resume_step = ckpt.restore(trainer.abstract_state())
-      if trainer.placement:  # restored on one device; the programs expect the mesh
-        state = trainer.placement.put(state)
+      state, resume_step = _resume(ckpt, trainer, out, meta, defaults, resume_step)
       rundir.write_config(out, json.loads(json.dumps(meta)))  # the new total_steps, now
     log = rundir.MetricsLog(out, trainer.seeds, resume_step, tensorboard)
   elif resume:
@@ -285,13 +372,15 @@ def train(run: RunConfig, algo: str = "sgawp", config: Any = None, *, env: Any =
     tc = time.time()
     state, row = chunk_c(state, jnp.int32(b - done_iters))
     row = jax.device_get(row)  # only the row's scalars leave the device
+    finite = row.pop(FINITE)
     dt = time.time() - tc
     timing.chunks_s += dt
     done_iters, step = b, b * trainer.spi
     sps = (step - before) * len(trainer.seeds) / max(dt, 1e-9)
     final = b == todo[-1]
+    bad = trainer.divergence(step, {**row, FINITE: finite})
     ev = None
-    if step % run.eval_every == 0 or final:
+    if bad is None and (step % run.eval_every == 0 or final):
       keys = trainer.eval_keys(step)
       if eval_c is None:
         eval_c, dt = trainer.compiled("evaluate", state, keys)
@@ -304,7 +393,9 @@ def train(run: RunConfig, algo: str = "sgawp", config: Any = None, *, env: Any =
     tl = time.time()
     history.extend(rows)
     if log:
-      log.append(rows)
+      log.append(rows, absent=() if ev is not None else trainer.eval_columns)
+    if bad is not None:
+      _stop(bad, ckpt, log, out, timing, t0, bar)
     if on_log:
       on_log(rows)
     timing.log_s += time.time() - tl
@@ -327,6 +418,25 @@ def train(run: RunConfig, algo: str = "sgawp", config: Any = None, *, env: Any =
   if progress:
     print(_timing_line(timing))
   return history
+
+
+def _stop(what: str, ckpt: Checkpointer | None, log: Any, out: str | None, timing: Timing,
+          t0: float, bar: Any) -> None:
+  """Ends a diverged run: the rows are written, nothing more is checkpointed."""
+  if bar is not None:
+    bar.close()
+  last = ckpt.latest_step() if ckpt else None
+  if ckpt:
+    ckpt.close()
+  if log:
+    log.close()
+    timing.total_s = time.time() - t0
+    rundir.atomic_write(os.path.join(out, "timing.json"),
+                        json.dumps(dataclasses.asdict(timing), indent=2) + "\n")
+  kept = (f"; nothing after it was checkpointed (the newest checkpoint is step {last})"
+          if last else "; no checkpoint was written")
+  raise TrainingDiverged(f"training diverged: {what}{kept}. Lower the learning rates or "
+                         "the scales named in the config")
 
 
 def _num(x: float, fmt: str) -> str:

@@ -44,11 +44,19 @@ RESUME_FREE = ("total_steps",)
 def atomic_write(path: str, text: str) -> None:
   """Writes `text` to `path` through a temporary file and a rename (atomic on POSIX)."""
   tmp = f"{path}.tmp"
-  with open(tmp, "w", newline="") as f:
-    f.write(text)
-    f.flush()
-    os.fsync(f.fileno())
-  os.replace(tmp, path)
+  try:
+    with open(tmp, "w", newline="") as f:
+      f.write(text)
+      f.flush()
+      os.fsync(f.fileno())
+    os.replace(tmp, path)
+  except OSError as e:
+    # The old version stays; no stray .tmp is left; the error names the file.
+    try:
+      os.remove(tmp)
+    except OSError:
+      pass
+    raise OSError(e.errno, e.strerror or str(e), path) from e
 
 
 def _diff(a: Any, b: Any, prefix: str = "", defaults: Any = None) -> list[str]:
@@ -67,6 +75,18 @@ def _diff(a: Any, b: Any, prefix: str = "", defaults: Any = None) -> list[str]:
   if a != b:
     return [f"{prefix[:-1]} (stored {a!r}, requested {b!r})"]
   return []
+
+
+def config_diff(stored: dict[str, Any], requested: dict[str, Any],
+                defaults: dict[str, Any] | None = None) -> list[str]:
+  """The fields in which a stored run differs from a requested one, where a resume may
+  not change them: all but `run.total_steps`; the commit (`code`) and the env sizes never
+  count."""
+  skip = ("code", "obs_size", "action_size", "name")
+  free = lambda m: {**{k: v for k, v in m.items() if k not in skip},
+                    "run": {k: v for k, v in m["run"].items() if k not in RESUME_FREE}}
+  stored, requested = json.loads(json.dumps(stored)), json.loads(json.dumps(requested))
+  return _diff(free(stored), free(requested), "", defaults)
 
 
 def code_version() -> str:
@@ -126,11 +146,13 @@ def prepare(out: str, meta: dict[str, Any], *, resume: bool, overwrite: bool,
     if not has_ckpt or not os.path.exists(path):
       raise ValueError(f"nothing to resume in {out}: no checkpoint there; drop --resume to "
                        "start a new run")
-    with open(path) as f:
-      stored = json.load(f)
-    free = lambda m: {**{k: v for k, v in m.items() if k != "code"},
-                      "run": {k: v for k, v in m["run"].items() if k not in RESUME_FREE}}
-    diff = _diff(free(stored), free(meta), "", defaults)
+    try:
+      with open(path) as f:
+        stored = json.load(f)
+      diff = config_diff(stored, meta, defaults)
+    except (ValueError, KeyError, TypeError, AttributeError) as e:
+      raise ValueError(f"cannot resume {out}: its config.json is unreadable ({e}); use "
+                       "another --out for a new run") from e
     if diff:
       raise ValueError(f"--resume with a config that differs from the stored run in {out}: "
                        f"{'; '.join(diff)}. Only run.total_steps may change; use another "
@@ -159,13 +181,13 @@ def write_config(out: str, meta: dict[str, Any]) -> None:
 
 
 def _fmt(v: Any) -> str:
-  if isinstance(v, float):
-    return "" if math.isnan(v) else repr(v)
-  return str(v)
+  """A cell: floats as `repr` (`nan`, `inf` included: a NaN loss is a value, not a gap)."""
+  return repr(v) if isinstance(v, float) else str(v)
 
 
 def read_csv(path: str) -> list[dict[str, Any]]:
-  """metrics.csv rows with numbers parsed (empty cells are NaN)."""
+  """metrics.csv rows with numbers parsed: an empty cell (no value on that row, e.g. the
+  evaluation columns between evaluations, or no episode finished) and `nan` are both NaN."""
   with open(path, newline="") as f:
     rows = list(csv.DictReader(f))
   out = []
@@ -183,14 +205,30 @@ def read_csv(path: str) -> list[dict[str, Any]]:
   return out
 
 
+def _is_gap(key: str, value: Any, absent: tuple[str, ...]) -> bool:
+  """An empty cell: a column this row has no value for. Training episodes' means are NaN
+  only when no episode finished (the env's rewards and costs are finite)."""
+  if key in absent:
+    return True
+  return (key.endswith(("episode_reward", "episode_cost")) and isinstance(value, float)
+          and math.isnan(value))
+
+
 class MetricsLog:
-  """metrics.csv plus TensorBoard; on resume keeps the rows up to the restored step."""
+  """metrics.csv plus TensorBoard; on resume keeps the rows up to the restored step.
+
+  Empty cells mean "no value on this row"; a computed NaN or infinity is written as
+  `nan` / `inf`, so a diverged loss never looks like a missing evaluation.
+  """
 
   def __init__(self, out: str, seeds: list[int], resume_step: int | None,
                tensorboard: bool = True):
     self.path = os.path.join(out, "metrics.csv")
     self.rows: list[dict[str, Any]] = []
+    self._cells: list[dict[str, str]] = []  # the rows as written, gaps kept
     if resume_step is not None and os.path.exists(self.path):
+      with open(self.path, newline="") as f:
+        self._cells = [r for r in csv.DictReader(f) if int(r["step"]) <= resume_step]
       self.rows = [r for r in read_csv(self.path) if r["step"] <= resume_step]
     self.writers = {}
     if tensorboard:
@@ -204,21 +242,24 @@ class MetricsLog:
 
   def _header(self) -> list[str]:
     head = list(CSV_HEAD)
-    for r in self.rows:
+    for r in self._cells:
       head += [k for k in r if k not in head]
     return head
 
   def _write(self) -> None:
-    if not self.rows:
+    if not self._cells:
       return
     buf = io.StringIO()
     w = csv.DictWriter(buf, fieldnames=self._header(), restval="", lineterminator="\n")
     w.writeheader()
-    w.writerows({k: _fmt(v) for k, v in r.items()} for r in self.rows)
+    w.writerows(self._cells)
     atomic_write(self.path, buf.getvalue())
 
-  def append(self, rows: list[dict[str, Any]]) -> None:
+  def append(self, rows: list[dict[str, Any]], absent: tuple[str, ...] = ()) -> None:
+    """Adds rows; `absent`: the columns these rows have no value for (written empty)."""
     self.rows.extend(rows)
+    self._cells.extend({k: "" if _is_gap(k, v, absent) else _fmt(v) for k, v in r.items()}
+                       for r in rows)
     self._write()
     for r in rows:
       w = self.writers.get(r["seed"])
