@@ -78,6 +78,12 @@ def test_cost_critic_target_at_known_values(algo):
   assert float(aux2["cost_target"]) == float(aux["cost_target"])
 
 
+def _polyak(target, online, tau):
+  """The Polyak step written out here, so that the program comparison below also guards
+  `common.soft_update` instead of re-using it."""
+  return jax.tree.map(lambda t, o: (1.0 - tau) * t + tau * o, target, online)
+
+
 def _old_update(mod, st, batch, key):
   """The update as it was before the cost critic existed, from the module's own pieces
   (with the same metrics, so that under jit both are the same program)."""
@@ -92,7 +98,7 @@ def _old_update(mod, st, batch, key):
     la, lo, _, _ = common.grad_step(mod.alpha_loss, st.log_alpha, st.alpha_opt, al_opt, logp,
                                     -float(st.spec.action_size))
     return st.replace(actor_params=ap, critic_params=cp, actor_opt=ao, critic_opt=co,
-                      target_critic_params=common.soft_update(st.target_critic_params, cp,
+                      target_critic_params=_polyak(st.target_critic_params, cp,
                                                               cfg.tau),
                       log_alpha=la, alpha_opt=lo, steps=st.steps + 1), {
                           "critic_loss": cl, "actor_loss": al, "q": aux["q"],
@@ -103,8 +109,8 @@ def _old_update(mod, st, batch, key):
   ap, ao, al, _ = common.grad_step(mod.actor_loss, st.actor_params, st.actor_opt, a_opt, st,
                                    cp, batch.obs)
   return st.replace(actor_params=ap, critic_params=cp, actor_opt=ao, critic_opt=co,
-                    target_actor_params=common.soft_update(st.target_actor_params, ap, cfg.tau),
-                    target_critic_params=common.soft_update(st.target_critic_params, cp,
+                    target_actor_params=_polyak(st.target_actor_params, ap, cfg.tau),
+                    target_critic_params=_polyak(st.target_critic_params, cp,
                                                             cfg.tau), steps=st.steps + 1), {
                         "critic_loss": cl, "actor_loss": al, "q": aux["q"]}
 
