@@ -84,10 +84,15 @@ def test_with_action_repeat_keeps_time_scales_in_env_steps():
   assert r.safety.cost_gamma == pytest.approx(0.95 ** 4) and r.task.cost_gamma is None
   assert r.lagrange.lr == pytest.approx(8e-4)
   assert with_action_repeat(p, 4, lagrange_lr=1e-3).lagrange.lr == 1e-3
+  # The bonus is paid per transition of 4 env steps: 4x per transition, the same per step.
+  assert r.curiosity.scale == pytest.approx(4 * p.curiosity.scale)
+  assert with_action_repeat(p, 4, curiosity_scale=0.5).curiosity.scale == 0.5
+  assert r.task.tau == p.task.tau and r.task.actor_lr == p.task.actor_lr  # per update
   # Repeats compose: held 2 then 2 is held 4, with the same discounts and lr.
   two = with_action_repeat(with_action_repeat(p, 2), 2)
   assert two.action_repeat == 4 and two.task.gamma == pytest.approx(r.task.gamma)
   assert two.lagrange.lr == pytest.approx(r.lagrange.lr)
+  assert two.curiosity.scale == pytest.approx(r.curiosity.scale)
   assert with_action_repeat(p, 1) == p
   with pytest.raises(ValueError, match=">= 1"):
     with_action_repeat(p, 0)

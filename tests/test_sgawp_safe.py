@@ -41,7 +41,8 @@ def test_paper_preset_is_the_papers_algorithm_and_the_combos_build_on_it():
   assert g == dataclasses.replace(s, safety_deterministic=True, safety_guided=True,
                                   safety=dataclasses.replace(s.safety, guide_weight=0.3))
   a = presets.preset("guided-ar10")
-  assert a == with_action_repeat(g, 10) and a.action_repeat == 10
+  assert a == with_action_repeat(g, 10, curiosity_scale=g.curiosity.scale)
+  assert a.action_repeat == 10 and a.curiosity.scale == g.curiosity.scale  # as measured
   assert a.task.gamma == a.safety.gamma == pytest.approx(0.99 ** 10)
   assert a.lagrange.lr == pytest.approx(2e-3) and a.lagrange.cost_limit == 20.0
   assert dataclasses.replace(a, action_repeat=1, task=g.task, safety=g.safety,
@@ -52,6 +53,7 @@ def test_paper_preset_is_the_papers_algorithm_and_the_combos_build_on_it():
   w = presets.preset("guided-lagrangian")
   assert w.lagrange.lr == 5e-4 and dataclasses.replace(w, lagrange=u.lagrange) == u
   assert presets.preset("guided-ar10-utd16-gate-slowlam") == w  # the earlier name
+  assert w.curiosity.scale == 0.01  # per transition of 10 env steps, as it was measured
   assert list(presets.PRESETS) == ["paper", "guided-lagrangian"]  # the others unlisted
   with pytest.raises(ValueError, match="unknown preset"):
     presets.preset("fast")

@@ -57,13 +57,16 @@ def _guided() -> SGAWPConfig:
                              safety=dataclasses.replace(s.safety, guide_weight=0.3))
 
 
-def with_action_repeat(cfg: SGAWPConfig, k: int, lagrange_lr: float | None = None
-                       ) -> SGAWPConfig:
-  """`cfg` with each action held for `k` env steps, its time scales kept in env steps:
+def with_action_repeat(cfg: SGAWPConfig, k: int, lagrange_lr: float | None = None,
+                       curiosity_scale: float | None = None) -> SGAWPConfig:
+  """`cfg` with each action held for `k` env steps, its per-step scales kept in env steps:
   both learners' gamma (and a set `cost_gamma`) becomes `gamma ** k`, the same horizon in
-  seconds over k times fewer decisions, and lambda's lr `lr * k` unless `lagrange_lr` is
-  given (lambda takes one step per iteration, and an iteration is k times as many env
-  steps). ValueError if `k < 1`."""
+  seconds over k times fewer decisions; lambda's lr becomes `lr * k` unless `lagrange_lr`
+  is given (lambda takes one step per iteration, and an iteration is k times as many env
+  steps); the curiosity bonus `curiosity.scale * k` unless `curiosity_scale` is given (the
+  bonus is paid per transition, and a transition's reward and cost are sums over its k env
+  steps). `tau` and the learning rates are per update and stay: how many updates an env
+  step gets is `updates_per_iter`'s to say. ValueError if `k < 1`."""
   if k < 1:
     raise ValueError(f"action repeat k must be >= 1, got {k}")
 
@@ -72,14 +75,19 @@ def with_action_repeat(cfg: SGAWPConfig, k: int, lagrange_lr: float | None = Non
     return dataclasses.replace(lc, gamma=lc.gamma ** k, cost_gamma=cg)
 
   lr = cfg.lagrange.lr * k if lagrange_lr is None else lagrange_lr
+  scale = cfg.curiosity.scale * k if curiosity_scale is None else curiosity_scale
   return dataclasses.replace(
       cfg, action_repeat=cfg.action_repeat * k, task=per_decision(cfg.task),
-      safety=per_decision(cfg.safety), lagrange=dataclasses.replace(cfg.lagrange, lr=lr))
+      safety=per_decision(cfg.safety), lagrange=dataclasses.replace(cfg.lagrange, lr=lr),
+      curiosity=dataclasses.replace(cfg.curiosity, scale=scale))
 
 
 def _guided_ar10() -> SGAWPConfig:
-  """`_guided()` with each action held for 10 env steps, time scales kept in env steps."""
-  return with_action_repeat(_guided(), 10)
+  """`_guided()` with each action held for 10 env steps, time scales kept in env steps
+  but for the curiosity bonus, left at 0.01 per transition as it was measured (0.001 per
+  env step, a tenth of `_guided()`'s relative to the reward)."""
+  g = _guided()
+  return with_action_repeat(g, 10, curiosity_scale=g.curiosity.scale)
 
 
 def _guided_ar10_utd16_gate() -> SGAWPConfig:
@@ -101,7 +109,9 @@ def guided_lagrangian_config() -> SGAWPConfig:
   - `safety_guided`, `safety.guide_weight=0.3`, `safety.guide_gate`: the safety actor is
     pulled toward the task policy's action where its own objective rates that action at
     least as high as its own;
-  - `action_repeat=10` (gammas `0.99 ** 10`), `updates_per_iter=16`, `lagrange.lr=5e-4`.
+  - `action_repeat=10` (gammas `0.99 ** 10`), `updates_per_iter=16`, `lagrange.lr=5e-4`;
+    the curiosity bonus stays 0.01 per transition, so 0.001 per env step: a tenth of
+    `paper`'s relative to the reward (it was tuned so; `with_action_repeat` would scale it).
   """
   base = _guided_ar10_utd16_gate()
   return dataclasses.replace(base, lagrange=dataclasses.replace(base.lagrange, lr=5e-4))

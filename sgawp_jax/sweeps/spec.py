@@ -314,13 +314,16 @@ RATES = {"sgawp": 1500.0, "sac": 2000.0, "ddpg": 2200.0, "ppo": 20000.0, "trpo":
 """Env-steps/s of 3 seeds on the 2-core CPU per family; the off-policy ones at 2 updates
 per 32 env steps, scaled by a config's own updates per env step."""
 ROBOT_FACTOR = {"Point": 1.0, "Car": 0.5, "Doggo": 0.15}
+FAMILY = {"td3": "ddpg", "cpo": "trpo", "pcpo": "trpo", "focops": "ppo", "cup": "ppo"}
+"""Algorithms timed like another family's (same rollout and update shapes)."""
 COMPILE_S = {"sgawp": 60.0, "sac": 40.0, "ddpg": 40.0, "ppo": 30.0, "trpo": 40.0}
 
 
 def estimate_s(cell: Cell) -> float:
   """Estimated wall seconds of a cell on the 2-core CPU (rates above; a guide, not a
   promise)."""
-  fam = {"td3": "ddpg"}.get(cell.algo.name.split("-")[0], cell.algo.name.split("-")[0])
+  base = cell.algo.name.split("-")[0]
+  fam = FAMILY.get(base, base)
   robot = next((r for r in ROBOT_FACTOR if cell.env.startswith(r)), "Point")
   rate = RATES.get(fam, 1500.0) * ROBOT_FACTOR[robot] * min(1.0, cell.run.seeds / 3) ** 0.3
   cfg = cell.config
