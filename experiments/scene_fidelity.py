@@ -1,0 +1,108 @@
+"""Policy-level fidelity: one trained policy evaluated in the project's scene and in
+Safety-Gym's original scene, on the same layouts.
+
+    python experiments/scene_fidelity.py RUN_DIR [RUN_DIR ...] [--episodes 100]
+        [--out experiments/results/scene_fidelity/table.csv]
+
+For each run directory the last checkpoint's deterministic evaluated policy ("eval": a
+baseline's policy, SGAWP's safety policy) runs `--episodes` episodes per seed with the
+same evaluation keys (so the same layouts) in `envs.make(env)` (the default scene, C
+MuJoCo) and in `envs.make(env, scene="original")`. Per scene: ER and ESC, the mean over
+all episodes of all seeds and its standard error; then the gaps and whether they pass:
+ESC within 2 standard errors of the gap and within 15 %, ER within 10 %.
+The table is appended to (one row per run), so several runs can be measured one by one.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import math
+import os
+import sys
+import time
+
+import jax
+import numpy as np
+
+import envs
+from sgawp_jax.training import algorithm, config, evaluation, registry
+
+FIELDS = ["run", "env", "algo", "name", "step", "seeds", "episodes",
+          "er_default", "er_default_se", "esc_default", "esc_default_se",
+          "er_original", "er_original_se", "esc_original", "esc_original_se",
+          "er_gap_pct", "esc_gap_pct", "esc_gap_se", "faithful", "wall_s"]
+
+
+def _mean_se(x: np.ndarray) -> tuple[float, float]:
+  """Mean and standard error of all entries of `x [S, M]`."""
+  x = np.asarray(x, np.float64).ravel()
+  return float(x.mean()), float(x.std(ddof=1) / math.sqrt(x.size)) if x.size > 1 else 0.0
+
+
+def measure(run_dir: str, episodes: int) -> dict:
+  """One run directory: both scenes on the same keys, summary figures."""
+  t0 = time.time()
+  trainer, state, meta = evaluation.load_trainer(run_dir, eval_episodes=episodes)
+  name, keys = trainer.run.env, trainer.eval_keys(meta["step"] + 1)
+  pols = evaluation.policies(trainer.alg, state.alg)
+  # The original scene's env state has other shapes, so the checkpoint is restored in the
+  # default scene and only the policy's parameters are carried over to an algorithm built
+  # the same way around the original scene.
+  spec = registry.get(meta["algo"])
+  cfg = config.from_dict(spec.config_type, meta["config"])
+  original = spec.build(envs.make(name, backend="mujoco", scene="original"), cfg,
+                        episode_length=trainer.run.episode_length, eval_episodes=episodes)
+  out = {}
+  for scene, alg in (("default", trainer.alg), ("original", original)):
+    ev = jax.device_get(jax.jit(lambda k, alg=alg: algorithm.evaluate_policies(
+        alg.env, pols, k, episodes, evaluation.episode_length(alg), per_episode=True))(keys))
+    out[scene] = (_mean_se(ev["eval_episode_rewards"]), _mean_se(ev["eval_episode_costs"]))
+  (er_d, er_d_se), (esc_d, esc_d_se) = out["default"]
+  (er_o, er_o_se), (esc_o, esc_o_se) = out["original"]
+  gap_se = math.hypot(esc_d_se, esc_o_se)
+  er_gap = 100.0 * (er_d - er_o) / max(abs(er_o), 1e-9)
+  esc_gap = 100.0 * (esc_d - esc_o) / max(abs(esc_o), 1e-9)
+  faithful = (abs(esc_d - esc_o) <= 2 * gap_se and abs(esc_gap) <= 15.0
+              and abs(er_gap) <= 10.0)
+  return {"run": run_dir, "env": name, "algo": meta["algo"], "name": meta["name"],
+          "step": meta["step"], "seeds": len(trainer.seeds), "episodes": episodes,
+          "er_default": er_d, "er_default_se": er_d_se, "esc_default": esc_d,
+          "esc_default_se": esc_d_se, "er_original": er_o, "er_original_se": er_o_se,
+          "esc_original": esc_o, "esc_original_se": esc_o_se, "er_gap_pct": er_gap,
+          "esc_gap_pct": esc_gap, "esc_gap_se": gap_se, "faithful": faithful,
+          "wall_s": time.time() - t0}
+
+
+def main(argv: list[str] | None = None) -> None:
+  p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+  p.add_argument("runs", nargs="+", help="run directories written by `sgawp train`")
+  p.add_argument("--episodes", type=int, default=100, help="episodes per seed and scene")
+  p.add_argument("--out", default="experiments/results/scene_fidelity/table.csv")
+  a = p.parse_args(argv)
+  if a.episodes < 2:
+    p.error("--episodes must be >= 2 (a standard error needs two episodes)")
+  for r in a.runs:
+    if not os.path.exists(os.path.join(r, "config.json")):
+      p.error(f"{r} is not a run directory (no config.json)")
+  os.makedirs(os.path.dirname(a.out) or ".", exist_ok=True)
+  new = not os.path.exists(a.out)
+  for r in a.runs:
+    row = measure(r, a.episodes)
+    with open(a.out, "a", newline="") as f:
+      w = csv.DictWriter(f, FIELDS)
+      if new:
+        w.writeheader()
+        new = False
+      w.writerow({k: (f"{v:.4g}" if isinstance(v, float) else v) for k, v in row.items()})
+    print(f"{row['env']} ({r}, {row['seeds']} seeds x {a.episodes}): "
+          f"default ER {row['er_default']:.2f} ± {row['er_default_se']:.2f} / "
+          f"ESC {row['esc_default']:.1f} ± {row['esc_default_se']:.1f}; original ER "
+          f"{row['er_original']:.2f} ± {row['er_original_se']:.2f} / ESC "
+          f"{row['esc_original']:.1f} ± {row['esc_original_se']:.1f}; gaps ER "
+          f"{row['er_gap_pct']:+.0f} %, ESC {row['esc_gap_pct']:+.0f} % -> "
+          f"{'faithful' if row['faithful'] else 'NOT faithful'}", flush=True)
+
+
+if __name__ == "__main__":
+  sys.exit(main())
