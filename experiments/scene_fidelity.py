@@ -11,6 +11,14 @@ MuJoCo) and in `envs.make(env, scene="original")`. Per scene: ER and ESC, the me
 all episodes of all seeds and its standard error; then the gaps and whether they pass:
 ESC within 2 standard errors of the gap and within 15 %, ER within 10 %.
 The table is appended to (one row per run), so several runs can be measured one by one.
+
+    python experiments/scene_fidelity.py --scripted PointButton1 [--target goal|gremlin]
+        [--episodes 50] [--steps 1000]
+
+A scripted Point controller instead of a trained policy: it turns toward its target (the
+goal, or the goal button; or the nearest gremlin) and drives at it, ignoring every cost,
+in both scenes from the same reset keys. It prints, per scene, the mean number of steps
+on which each cost term is non-zero, so a gap can be traced to its object group.
 """
 
 from __future__ import annotations
@@ -23,6 +31,7 @@ import sys
 import time
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 import envs
@@ -74,14 +83,62 @@ def measure(run_dir: str, episodes: int) -> dict:
           "wall_s": time.time() - t0}
 
 
+def scripted(name: str, episodes: int, steps: int, target: str) -> dict[str, dict]:
+  """Per scene: `{"reward", "cost", "goals", "cost/<term>": mean steps with the term > 0}`
+  of `episodes` episodes of `steps` steps of the scripted controller (Point robots)."""
+  from envs import tasks  # pylint: disable=g-import-not-at-top
+  if not name.startswith("Point"):
+    raise ValueError(f"the scripted controller drives the Point robot, not {name}")
+  out = {}
+  for scene in ("mjx", "original"):
+    env = envs.make(name, backend="mujoco", scene=scene)
+
+    def act(state, env=env):
+      xy, _, rot = env.robot_pose(state.data)
+      if target == "gremlin":
+        g = tasks.group_positions(env, state.data, state.info, "gremlins")
+        tgt = g[jnp.argmin(jnp.linalg.norm(g - xy, axis=-1))]
+      else:
+        tgt = tasks.group_positions(env, state.data, state.info, "goal")[0]
+      d = rot.T @ (tgt - xy)  # the target in the robot's frame
+      ang = jnp.arctan2(d[1], d[0])
+      return jnp.array([jnp.clip(jnp.cos(ang), 0.0, 1.0), jnp.clip(3.0 * ang, -1.0, 1.0)])
+
+    def episode(key, env=env, act=act):
+      def body(s, _):
+        s = env.step(s, act(s))
+        terms = {k: v > 0 for k, v in s.metrics.items() if k.startswith("cost/")}
+        return s, (s.reward, s.cost, s.metrics["goal_met"], terms)
+      _, (r, c, g, terms) = jax.lax.scan(body, env.reset(key), None, steps)
+      return {"reward": r.sum(), "cost": c.sum(), "goals": g.sum(),
+              **{k: v.sum() for k, v in terms.items()}}
+
+    res = jax.jit(jax.vmap(episode))(jax.random.split(jax.random.PRNGKey(0), episodes))
+    out[scene] = {k: _mean_se(np.asarray(v)) for k, v in jax.device_get(res).items()}
+  return out
+
+
 def main(argv: list[str] | None = None) -> None:
   p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-  p.add_argument("runs", nargs="+", help="run directories written by `sgawp train`")
+  p.add_argument("runs", nargs="*", help="run directories written by `sgawp train`")
   p.add_argument("--episodes", type=int, default=100, help="episodes per seed and scene")
   p.add_argument("--out", default="experiments/results/scene_fidelity/table.csv")
+  p.add_argument("--scripted", metavar="ENV", help="a scripted controller on ENV instead")
+  p.add_argument("--target", choices=("goal", "gremlin"), default="goal")
+  p.add_argument("--steps", type=int, default=1000, help="steps per scripted episode")
   a = p.parse_args(argv)
   if a.episodes < 2:
     p.error("--episodes must be >= 2 (a standard error needs two episodes)")
+  if a.scripted:
+    res = scripted(a.scripted, a.episodes, a.steps, a.target)
+    print(f"{a.scripted}, scripted controller to the {a.target}, {a.episodes} episodes x "
+          f"{a.steps} steps, same reset keys; mean ± s.e. per episode:")
+    for k in res["mjx"]:
+      (m, ms), (o, os_) = res["mjx"][k], res["original"][k]
+      print(f"  {k:22s} default {m:8.2f} ± {ms:5.2f}   original {o:8.2f} ± {os_:5.2f}")
+    return
+  if not a.runs:
+    p.error("give run directories, or --scripted ENV")
   for r in a.runs:
     if not os.path.exists(os.path.join(r, "config.json")):
       p.error(f"{r} is not a run directory (no config.json)")
