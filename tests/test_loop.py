@@ -108,7 +108,7 @@ def test_only_row_scalars_leave_the_device(trainer):
   state = jax.eval_shape(tr._init)
   _, row = jax.eval_shape(tr._chunk, state, jnp.int32(3))
   finite = row.pop(loop.FINITE)  # one flag per learned leaf and seed, for the divergence check
-  assert finite.shape == (len(tr._watched), 2) and finite.dtype == jnp.bool_
+  assert finite.shape == (2, len(tr._watched)) and finite.dtype == jnp.bool_  # [S, L]
   assert all(v.shape == (2,) for v in row.values()), {k: v.shape for k, v in row.items()}
 
 

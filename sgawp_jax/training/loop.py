@@ -29,6 +29,7 @@ from typing import Any, Callable
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
 from sgawp_jax.training import registry as algos
@@ -159,9 +160,11 @@ class Trainer:
     row.update({k.replace("/", "_"): v / n for k, v in sums.metrics.items()})
     leaves = jax.tree.leaves(alg)
     s = len(self.seeds)
-    # `[L, S]`: learned leaf i of seed s is finite everywhere.
+    # `[S, L]` (seed-major like every row entry, so a sharded placement gathers it the
+    # same way): learned leaf l of seed s is finite everywhere.
     row[FINITE] = jnp.stack([jnp.isfinite(leaves[i]).reshape(s, -1).all(1)
-                             for i, _ in self._watched]) if self._watched else jnp.ones((0, s), bool)
+                             for i, _ in self._watched], axis=1) if self._watched \
+        else jnp.ones((s, 0), bool)
     return self._place(state), self._gather(row)
 
   def divergence(self, step: int, row: dict[str, Any]) -> str | None:
@@ -170,7 +173,8 @@ class Trainer:
       if "loss" in k and k != FINITE and not all(math.isfinite(float(x)) for x in v):
         i = next(j for j, x in enumerate(v) if not math.isfinite(float(x)))
         return f"{k} = {float(v[i])} at step {step} (seed {self.seeds[i]})"
-    for (_, name), ok in zip(self._watched, row[FINITE]):
+    flags = np.asarray(row[FINITE]).reshape(len(self.seeds), len(self._watched))
+    for (_, name), ok in zip(self._watched, flags.T):
       if not ok.all():
         return (f"parameter {name} is not finite at step {step} "
                 f"(seed {self.seeds[int(ok.argmin())]})")
