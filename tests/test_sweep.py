@@ -284,3 +284,25 @@ def test_sweep_cost_limit_is_the_one_limit(tmp_path):
   p.write_text('[sweep]\nenvs = ["fake:PointMass"]\n[[algo]]\nname = "ppo"\npreset = "paper"\n')
   with pytest.raises(ValueError, match="algo 'ppo': --preset applies to an algorithm with named"):
     sw.load(str(p))
+
+
+def test_heldout_file_judges_the_method_unchanged_on_untuned_envs_and_seeds():
+  """experiments/heldout.toml: no tuning env (PointGoal1/2) or tuning seed (0-5); the
+  improved method is the preset itself; one multiplier limit for every algorithm."""
+  from sgawp_jax.sgawp import presets
+  s = sw.load(os.path.join(REPO, "experiments", "heldout.toml"))
+  cells = sw.cells(s)
+  assert not {"PointGoal1", "PointGoal2"} & {c.env for c in cells}
+  assert all(c.run.seed >= 6 and c.run.seeds == 3 and c.run.total_steps >= 1_000_000
+             for c in cells)
+  assert s.final_eval_episodes >= 100
+  gl = [c for c in cells if c.algo.label == "guided-lagrangian"]
+  assert len(gl) == 3 and all(c.config == presets.preset("guided-lagrangian") for c in gl)
+  assert all(c.config.lagrange.cost_limit == 20.0 for c in cells)
+
+
+def test_estimates_time_each_algorithm_like_its_family():
+  s = sw.load(os.path.join(REPO, "experiments", "heldout.toml"))
+  est = {c.algo.label: sw.estimate_s(c) for c in sw.cells(s, envs=["PointButton2"])}
+  assert est["cpo"] == pytest.approx(est["trpo-lag"])  # CPO steps like TRPO
+  assert est["ppo-lag"] < est["guided-lagrangian"] < est["sac-lag"]
