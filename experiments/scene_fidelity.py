@@ -35,7 +35,8 @@ import jax.numpy as jnp
 import numpy as np
 
 import envs
-from sgawp_jax.training import algorithm, config, evaluation, registry
+from envs import tasks
+from sgawp_jax.training import config, evaluation, registry
 
 FIELDS = ["run", "env", "algo", "name", "step", "seeds", "episodes",
           "er_default", "er_default_se", "esc_default", "esc_default_se",
@@ -54,7 +55,6 @@ def measure(run_dir: str, episodes: int) -> dict:
   t0 = time.time()
   trainer, state, meta = evaluation.load_trainer(run_dir, eval_episodes=episodes)
   name, keys = trainer.run.env, trainer.eval_keys(meta["step"] + 1)
-  pols = evaluation.policies(trainer.alg, state.alg)
   # The original scene's env state has other shapes, so the checkpoint is restored in the
   # default scene and only the policy's parameters are carried over to an algorithm built
   # the same way around the original scene.
@@ -64,8 +64,7 @@ def measure(run_dir: str, episodes: int) -> dict:
                         episode_length=trainer.run.episode_length, eval_episodes=episodes)
   out = {}
   for scene, alg in (("default", trainer.alg), ("original", original)):
-    ev = jax.device_get(jax.jit(lambda k, alg=alg: algorithm.evaluate_policies(
-        alg.env, pols, k, episodes, evaluation.episode_length(alg), per_episode=True))(keys))
+    ev = evaluation.final_eval(alg, state.alg, keys, episodes)  # policies read params only
     out[scene] = (_mean_se(ev["eval_episode_rewards"]), _mean_se(ev["eval_episode_costs"]))
   (er_d, er_d_se), (esc_d, esc_d_se) = out["default"]
   (er_o, er_o_se), (esc_o, esc_o_se) = out["original"]
@@ -86,7 +85,6 @@ def measure(run_dir: str, episodes: int) -> dict:
 def scripted(name: str, episodes: int, steps: int, target: str) -> dict[str, dict]:
   """Per scene: `{"reward", "cost", "goals", "cost/<term>": mean steps with the term > 0}`
   of `episodes` episodes of `steps` steps of the scripted controller (Point robots)."""
-  from envs import tasks  # pylint: disable=g-import-not-at-top
   if not name.startswith("Point"):
     raise ValueError(f"the scripted controller drives the Point robot, not {name}")
   out = {}

@@ -173,8 +173,7 @@ class Trainer:
       if "loss" in k and k != FINITE and not all(math.isfinite(float(x)) for x in v):
         i = next(j for j, x in enumerate(v) if not math.isfinite(float(x)))
         return f"{k} = {float(v[i])} at step {step} (seed {self.seeds[i]})"
-    flags = np.asarray(row[FINITE]).reshape(len(self.seeds), len(self._watched))
-    for (_, name), ok in zip(self._watched, flags.T):
+    for (_, name), ok in zip(self._watched, np.asarray(row[FINITE]).T):
       if not ok.all():
         return (f"parameter {name} is not finite at step {step} "
                 f"(seed {self.seeds[int(ok.argmin())]})")
