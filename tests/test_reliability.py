@@ -269,6 +269,29 @@ def test_a_failed_write_names_the_file_and_leaves_no_temporary(tmp_path, monkeyp
   assert path.read_text() == "old\n" and sorted(os.listdir(tmp_path)) == ["metrics.csv"]
 
 
+def test_concurrent_writers_of_one_file_do_not_collide(tmp_path):
+  """Two writers rewriting one file at once (a sweep's workers rebuilding manifest.json):
+  neither may rename the other's temporary away (a shared temporary name did, and the
+  losing worker died before running its cell); the file is always one writer's whole text."""
+  import threading  # pylint: disable=g-import-not-at-top
+  path = str(tmp_path / "manifest.json")
+  errors: list[BaseException] = []
+  texts = [f"{w}" * 4096 + "\n" for w in range(4)]
+  def write(w):
+    try:
+      for _ in range(150):
+        rundir.atomic_write(path, texts[w])
+    except BaseException as e:  # pylint: disable=broad-except
+      errors.append(e)
+  threads = [threading.Thread(target=write, args=(w,)) for w in range(4)]
+  for t in threads:
+    t.start()
+  for t in threads:
+    t.join()
+  assert not errors, errors[:3]
+  assert open(path).read() in texts and os.listdir(tmp_path) == ["manifest.json"]
+
+
 def _cli_train(out, steps, *extra):
   return subprocess.run(
       [sys.executable, "-m", "sgawp_jax.cli.main", "train", "--algo", "sac",

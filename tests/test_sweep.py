@@ -201,7 +201,31 @@ def test_jobs_run_cells_in_worker_processes(tiny, tmp_path):
   ran = sweep_run.read_status(os.path.join(out, "fake:Nope", "sgawp-DDPG-SPDDPG"))
   before = sweep_run.read_status(os.path.join(tiny["out"], "fake:Nope", "sgawp-DDPG-SPDDPG"))
   # Retried by a worker, not left as copied (a timestamp alone has 1 s resolution).
-  assert ran["attempt"] == before["attempt"] + 1 and ran["status"] == "failed"
+  assert ran["attempt"] == before["attempt"] + 1 and ran["status"] == "failed", (
+      ran, {n: open(os.path.join(out, "logs", n)).read()[-2000:] for n in logs})
+  assert ran["error"].startswith("ValueError") or "Unknown" in ran["error"], ran["error"]
+
+
+def test_a_worker_that_dies_unrecorded_is_marked_failed(tiny, tmp_path):
+  """A worker killed (or crashed) before it records its cell leaves the old status; the
+  parent records the cell as failed with the log's end, so manifest and exit code say so."""
+  cell = next(c for c in sw.cells(sw.load(tiny["file"])) if c.env == "fake:PointMass")
+  d = str(tmp_path / "fake:PointMass" / cell.algo.label)
+  log = tmp_path / "worker.log"
+  log.write_text("compiling\nKilled\n")
+  sweep_run._write_status(d, status="done", attempt=3, wall_s=1.0)
+  sweep_run._record_dead_worker(cell, d, 0, 3, str(log))  # exit 0: nothing to record
+  assert sweep_run.read_status(d)["status"] == "done"
+  sweep_run._record_dead_worker(cell, d, -9, 3, str(log))  # never started the cell
+  st = sweep_run.read_status(d)
+  assert (st["status"], st["attempt"], st["traceback"]) == ("failed", 4, ["compiling", "Killed"])
+  assert "exited with code -9" in st["error"] and st["cell"] == cell.key
+  sweep_run._write_status(d, status="running", attempt=5)  # killed mid-run
+  sweep_run._record_dead_worker(cell, d, -9, 4, str(log))
+  assert sweep_run.read_status(d)["status"] == "failed"
+  sweep_run._write_status(d, status="failed", attempt=6, error="ValueError: x")  # recorded
+  sweep_run._record_dead_worker(cell, d, 1, 5, str(log))
+  assert sweep_run.read_status(d)["error"] == "ValueError: x"
 
 
 def test_watchdog_ends_a_stalled_process():

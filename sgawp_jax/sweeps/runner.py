@@ -325,7 +325,7 @@ def _run_jobs(a: argparse.Namespace, argv: Sequence[str], todo: list[sw.Cell], o
           if not x.startswith("--jobs") and not (i and argv[i - 1] == "--jobs")]
   logs = os.path.join(out, "logs")
   os.makedirs(logs, exist_ok=True)
-  running: list[tuple[subprocess.Popen, Any]] = []
+  running: list[tuple[subprocess.Popen, Any, sw.Cell, int]] = []
   queue = [c for c in todo if not _todo(c, cell_dir(out, c), a.retry_failed)]
   while queue or running:
     while queue and len(running) < a.jobs:
@@ -333,10 +333,37 @@ def _run_jobs(a: argparse.Namespace, argv: Sequence[str], todo: list[sw.Cell], o
       log = open(os.path.join(logs, c.key.replace("/", "__") + ".log"), "a")
       cmd = [sys.executable, "-m", "sgawp_jax.cli.main", "sweep", *base, "--only", c.key,
              "--out", out]
-      running.append((subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT), log))
+      before = (read_status(cell_dir(out, c)) or {}).get("attempt", 0)
+      running.append((subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT), log, c,
+                      before))
       print(f"started {c.key} (pid {running[-1][0].pid})", flush=True)
     time.sleep(1.0)
-    for p, log in list(running):
+    for job in list(running):
+      p, log, c, before = job
       if p.poll() is not None:
         log.close()
-        running.remove((p, log))
+        running.remove(job)
+        _record_dead_worker(c, cell_dir(out, c), p.returncode, before, log.name)
+
+
+def _record_dead_worker(c: sw.Cell, d: str, code: int, before: int, log: str) -> None:
+  """A worker that exited without recording its cell's outcome (killed, out of memory,
+  crashed before the cell started) leaves a stale status; record the cell as failed,
+  with the end of its log, so that the manifest and the exit code say so."""
+  st = read_status(d) or {}
+  if code == 0 or (st.get("attempt", 0) > before and st.get("status") != "running"):
+    return  # the worker recorded the outcome (a failed cell exits 1 after recording it)
+  try:
+    with open(log, errors="replace") as f:
+      tail = f.read().strip().splitlines()[-12:]
+  except OSError:
+    tail = []
+  rec = {**st, "cell": c.key, "env": c.env, "label": c.algo.label, "algo": c.algo.name,
+         "seeds": c.run.seeds, "total_steps": c.run.total_steps,
+         "attempt": max(st.get("attempt", 0), before + 1), "status": "failed",
+         "error": f"worker process exited with code {code} before recording the cell's "
+                  f"outcome (log: {log})",
+         "traceback": tail, "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
+  _write_status(d, **rec)
+  print(f"{c.key}: worker exited with code {code} without recording it; marked failed "
+        f"(log: {log})", file=sys.stderr, flush=True)

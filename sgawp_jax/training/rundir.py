@@ -22,6 +22,7 @@ import math
 import os
 import shutil
 import subprocess
+import threading
 from typing import Any
 
 CSV_HEAD = ["step", "seed", "episode_reward", "episode_cost", "eval_reward", "eval_cost",
@@ -42,8 +43,12 @@ RESUME_FREE = ("total_steps",)
 
 
 def atomic_write(path: str, text: str) -> None:
-  """Writes `text` to `path` through a temporary file and a rename (atomic on POSIX)."""
-  tmp = f"{path}.tmp"
+  """Writes `text` to `path` through a temporary file and a rename (atomic on POSIX).
+
+  The temporary name is this writer's own (pid and thread): two processes rewriting one
+  file at once (a sweep's workers each rebuilding manifest.json) must not rename each
+  other's half-written file away; the last rename wins, whole."""
+  tmp = f"{path}.{os.getpid()}.{threading.get_ident()}.tmp"
   try:
     with open(tmp, "w", newline="") as f:
       f.write(text)
