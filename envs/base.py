@@ -130,6 +130,7 @@ class SafetyEnv:
     """One env step of one env (`step` without the batching rule)."""
     data, aux = self._pre_physics(state, action)
     new_data = self.physics.full(data, aux["gremlin_xy"])
+    aux["full_scene"] = jnp.array(True)
     new, success, key = self._post_physics(state, data, new_data, aux)
     if self.cfg.task == "Button":
       return new
@@ -146,6 +147,7 @@ class SafetyEnv:
                        f"(num_envs, {self.action_size}), got {action.shape}")
     data, aux = jax.vmap(self._pre_physics)(state, action)
     new_data = self.physics.batch(data, aux["gremlin_xy"], state.info)
+    aux["full_scene"] = self._stepped_full_scene(data, aux)
     new, success, key = jax.vmap(self._post_physics)(state, data, new_data, aux)
     if self.cfg.task == "Button":
       return new
@@ -168,8 +170,10 @@ class SafetyEnv:
     if sc.vase_slots:
       qpos = qpos.at[sc.vase_qpos].set(info["vase_qpos"][vase_idx])
       qvel = qvel.at[sc.vase_qvel].set(info["vase_qvel"][vase_idx])
-    gremlin_now = objects.gremlin_positions(info["gremlins_xy"], data.time, cfg.gremlin_travel)
-    gremlin_idx = objects.nearest(robot_xy, gremlin_now, sc.gremlin_slots)
+    gremlin_idx = objects.nearest(robot_xy, info["gremlin_qpos"][:, :2], sc.gremlin_slots)
+    if sc.gremlin_qpos.size:  # the welded slot bodies take up their gremlins' motion
+      qpos = qpos.at[sc.gremlin_qpos].set(info["gremlin_qpos"][gremlin_idx])
+      qvel = qvel.at[sc.gremlin_qvel].set(info["gremlin_qvel"][gremlin_idx])
     mocap_pos, mocap_quat = self._place_static_slots(data.mocap_pos, data.mocap_quat,
                                                      robot_xy, info)
     if sc.gremlin_slots:
@@ -177,7 +181,8 @@ class SafetyEnv:
           yaw_quat(info["gremlins_yaw"][gremlin_idx]))
     data = data.replace(qpos=qpos, qvel=qvel, ctrl=action, mocap_pos=mocap_pos,
                         mocap_quat=mocap_quat)
-    aux = {"vase_idx": vase_idx, "gremlin_xy": info["gremlins_xy"][gremlin_idx],
+    aux = {"vase_idx": vase_idx, "gremlin_idx": gremlin_idx,
+           "gremlin_xy": info["gremlins_xy"][gremlin_idx],
            "button_slot_idx": info["button_slot_idx"]}
     return data, aux
 
@@ -198,6 +203,8 @@ class SafetyEnv:
       vase_qpos = vase_qpos.at[vase_idx].set(new_data.qpos[sc.vase_qpos])
       vase_qvel = vase_qvel.at[vase_idx].set(new_data.qvel[sc.vase_qvel])
     info = dict(info, vase_qpos=vase_qpos, vase_qvel=vase_qvel, physics_error=~finite)
+    if sc.gremlin_qpos.size:
+      info.update(self._gremlins_after(info, new_data, aux))
     if self.scene_name == "original":
       info = self.physics.sync_info(new_data, info)
 
@@ -209,6 +216,29 @@ class SafetyEnv:
     return tasks.finish_step(self, state, new_data, info, counts, button_touch, ~finite)
 
   # ---- internals ------------------------------------------------------------------
+
+  def _stepped_full_scene(self, data, aux) -> jax.Array:
+    """`[N]` bool: which envs `physics.batch` stepped with the full scene (the others
+    stepped the robot alone: their slot bodies did not move)."""
+    if self.scene_name != "mjx" or not self.scene.gremlin_qpos.size:
+      return jnp.ones(aux["gremlin_xy"].shape[:1], bool)
+    from envs import physics as physics_lib  # pylint: disable=g-import-not-at-top
+    return jax.vmap(lambda d, g: physics_lib.near(self.cfg, self.scene, self.robot, d, g))(
+        data, aux["gremlin_xy"])
+
+  def _gremlins_after(self, info, new_data, aux) -> dict[str, jax.Array]:
+    """Every gremlin's free-joint pose `[G, 7]` and velocity `[G, 6]` after the step: the
+    simulated state of
+    those in a slot of a full-scene step, the undisturbed welded track
+    (`objects.gremlin_steady_state`) for the rest (nothing could touch them)."""
+    cfg, sc = self.cfg, self.scene
+    qpos, qvel = objects.gremlin_steady_state(info["gremlins_xy"], info["gremlins_yaw"],
+                                              new_data.time, cfg.gremlin_travel,
+                                              2 * cfg.gremlin_size, sc.gremlin_lag)
+    idx = jnp.where(aux["full_scene"], aux["gremlin_idx"], cfg.gremlins)  # past the end: dropped
+    qpos = qpos.at[idx].set(new_data.qpos[sc.gremlin_qpos], mode="drop")
+    qvel = qvel.at[idx].set(new_data.qvel[sc.gremlin_qvel], mode="drop")
+    return {"gremlin_qpos": qpos, "gremlin_qvel": qvel}
 
   def _place_static_slots(self, mocap_pos, mocap_quat, robot_xy, info):
     """Pillars and buttons: all of them, or the nearest `K` when slots are limited."""
@@ -241,6 +271,13 @@ class SafetyEnv:
         "hazards_xy": lay.hazards_xy, "pillars_xy": lay.pillars_xy,
         "buttons_xy": lay.buttons_xy, "gremlins_xy": lay.gremlins_xy,
         "gremlins_yaw": lay.gremlins_yaw,
+        # As Safety-Gym resets them: each body at its layout point, at rest (its mocap
+        # starts a travel away, on the circle, and the weld pulls it there).
+        "gremlin_qpos": jnp.concatenate([
+            lay.gremlins_xy.reshape(cfg.gremlins, 2), jnp.full((cfg.gremlins, 1),
+                                                               cfg.gremlin_size),
+            yaw_quat(lay.gremlins_yaw.reshape(cfg.gremlins))], -1),
+        "gremlin_qvel": jnp.zeros((cfg.gremlins, 6)),
         "vase_qpos": vase_qpos.reshape(cfg.vases, 3),
         "vase_qvel": jnp.zeros((cfg.vases, 3)),
         "goal_xy": lay.goal_xy.reshape(-1, 2)[0] if lay.goal_xy.size else jnp.zeros(2),

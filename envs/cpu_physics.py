@@ -546,7 +546,9 @@ def original_scene(cfg: TaskConfig):
                                 np.int32).reshape(cfg.vases, 6),
              "box_q": box_q,
              "gremlin_q": np.array([free_q(f"gremlin{i}obj") for i in range(cfg.gremlins)],
-                                   np.int32).reshape(cfg.gremlins, 7)}
+                                   np.int32).reshape(cfg.gremlins, 7),
+             "gremlin_v": np.array([free_v(f"gremlin{i}obj") for i in range(cfg.gremlins)],
+                                   np.int32).reshape(cfg.gremlins, 6)}
   return sc, cm, objects
 
 
@@ -583,12 +585,18 @@ class OriginalPhysics(CPhysics):
                                             -1) for xy, yaw in parts]).astype(jnp.float32)
 
   def sync_info(self, data: CData, info: dict) -> dict:
-    """`info` with the vases' `(x, y, yaw)` and linear velocity from the physics state."""
-    if not self.cfg.vases:
-      return info
+    """`info` with the vases' `(x, y, yaw)` and linear velocity, and the gremlins'
+    free-joint pose and velocity, from the physics state."""
     from envs.robots.common import quat_to_mat  # pylint: disable=g-import-not-at-top
-    q = data.qpos[self.objects["vase_q"]]
-    mat = quat_to_mat(q[:, 3:7])
-    yaw = jnp.arctan2(mat[:, 1, 0], mat[:, 0, 0])
-    return dict(info, vase_qpos=jnp.concatenate([q[:, :2], yaw[:, None]], axis=-1),
-                vase_qvel=data.qvel[self.objects["vase_v"][:, :3]])
+
+    def pose(q):
+      mat = quat_to_mat(q[:, 3:7])
+      return jnp.concatenate([q[:, :2], jnp.arctan2(mat[:, 1, 0], mat[:, 0, 0])[:, None]], -1)
+    o = self.objects
+    if self.cfg.vases:
+      info = dict(info, vase_qpos=pose(data.qpos[o["vase_q"]]),
+                  vase_qvel=data.qvel[o["vase_v"][:, :3]])
+    if self.cfg.gremlins:
+      info = dict(info, gremlin_qpos=data.qpos[o["gremlin_q"]],
+                  gremlin_qvel=data.qvel[o["gremlin_v"]])
+    return info

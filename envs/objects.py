@@ -7,6 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from envs.registry import TaskConfig
+from envs.robots.common import yaw_quat
 
 COST_TERMS = ("hazards", "vases_contact", "vases_velocity", "pillars", "gremlins",
               "buttons", "exception")
@@ -37,6 +38,27 @@ def gremlin_positions(layout_xy: jax.Array, time: jax.Array, travel: float) -> j
   """Gremlins circle their layout point, in phase, 1 rad/s of sim time: `[G, 2]`."""
   offset = travel * jnp.stack([jnp.sin(time), jnp.cos(time)])
   return layout_xy + offset
+
+
+def gremlin_steady_state(layout_xy: jax.Array, yaw: jax.Array, time: jax.Array,
+                         travel: float, height: float,
+                         lag: np.ndarray) -> tuple[jax.Array, jax.Array]:
+  """`(qpos [G, 7], qvel [G, 6])` (free joints) of welded gremlins that follow their
+  circle undisturbed.
+
+  The weld drags the body behind its mocap (at `height`) by a fixed offset in the
+  circle's rotating frame, `lag = (radial, tangential, vertical)`
+  (`envs.scene.gremlin_lag`); the weld holds the layout's yaw, and it does not turn.
+  """
+  radial = jnp.stack([jnp.sin(time), jnp.cos(time)])  # the mocap's direction from the centre
+  ahead = jnp.stack([jnp.cos(time), -jnp.sin(time)])  # its direction of motion
+  r, a = travel + lag[0], lag[1]
+  g = layout_xy.shape[0]
+  xy = layout_xy + r * radial + a * ahead
+  vxy = jnp.broadcast_to(r * ahead - a * radial, xy.shape)
+  qpos = jnp.concatenate([xy, jnp.full((g, 1), height + lag[2]), yaw_quat(yaw)], axis=-1)
+  qvel = jnp.concatenate([vxy, jnp.zeros((g, 4))], axis=-1)
+  return qpos, qvel
 
 
 def hazard_cost(robot_xy: jax.Array, hazards_xy: jax.Array, size: float) -> jax.Array:

@@ -174,8 +174,9 @@ def near(cfg: TaskConfig, sc: Scene, robot, data, gremlin_xy: jax.Array) -> jax.
   if sc.vase_slots:
     need |= close(data.qpos[sc.vase_qpos[:, :2]], cfg.vase_size * np.sqrt(2))
     need |= jnp.any(jnp.abs(data.qvel[sc.vase_qvel]) > MOVING)
-  if sc.gremlin_slots:
-    g = objects.gremlin_positions(gremlin_xy, data.time, cfg.gremlin_travel)
+  if sc.gremlin_slots:  # the slot bodies (their mocaps move ~travel * dt per step)
+    g = (data.qpos[sc.gremlin_qpos[:, :2]] if sc.gremlin_qpos.size
+         else objects.gremlin_positions(gremlin_xy, data.time, cfg.gremlin_travel))
     need |= close(g, cfg.gremlin_size * np.sqrt(2) + cfg.gremlin_travel * 0.05)
   if sc.pillar_slots:
     need |= close(data.mocap_pos[sc.pillar_mocap][:, :2], cfg.pillar_size)

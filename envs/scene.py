@@ -13,6 +13,9 @@ substep (measured on this machine kind, 2026-12-13: BENCHMARKS.md), so the scene
 - Vases and the Push box move on planar joints (slide x, slide y, hinge z), with the
   floor's Coulomb friction as joint `frictionloss` (mu*m*g on each slide, mu*m*g*r on
   the hinge), instead of free bodies resting on floor contacts.
+- Gremlins are Safety-Gym's: light free boxes welded to a circling mocap, simulated
+  through contact slots like the vases; those outside the slots follow the undisturbed
+  welded track (`gremlin_lag`), where nothing can have disturbed them.
 - Every contact is an explicit `<pair>` between a robot geom and an object geom.
 """
 
@@ -43,7 +46,7 @@ class Scene:
   vase_slots: int
   vase_qpos: np.ndarray  # [K, 3] qpos addresses (x, y, yaw) of each vase slot
   vase_qvel: np.ndarray  # [K, 3]
-  gremlin_mocap: np.ndarray  # [Kg] mocap ids of gremlin slots
+  gremlin_mocap: np.ndarray  # [Kg] mocap ids the gremlin slots are welded to
   gremlin_slots: int
   pillar_mocap: np.ndarray  # [Kp]
   pillar_slots: int
@@ -54,6 +57,10 @@ class Scene:
   # contact classification: for each contact row, which group/slot it touches
   contact_group: np.ndarray  # [ncon] str group of the robot-touching contacts ("" else)
   contact_slot: np.ndarray  # [ncon] int slot index within its group (-1 else)
+  gremlin_qpos: np.ndarray = dataclasses.field(  # [Kg, 7] free-joint qpos of each slot body
+      default_factory=lambda: np.zeros((0, 7), np.int32))
+  gremlin_qvel: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0, 6), np.int32))
+  gremlin_lag: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(3))  # gremlin_lag()
 
 
 def num_slots(total: int, slots: int) -> int:
@@ -104,9 +111,18 @@ def build_xml(cfg: TaskConfig, *, sensors: bool = False) -> str:
         f'<geom name="vase{k}" type="box" size="{s} {s} {s}" density="0.001"/></body>')
     touch(f"vase{k}")
   g = cfg.gremlin_size
+  welds: list[str] = []
   for k in range(kg):
-    bodies.append(f'<body name="gremlin{k}" mocap="true" pos="{PARK + k} {-PARK} {2 * g}">'
-                  f'<geom name="gremlin{k}" type="box" size="{g} {g} {g}"/></body>')
+    # Safety-Gym's gremlin: a light free box welded (solref .02 1.5) to a mocap that
+    # circles; the weld holds it at height 2g. Free, not planar: a robot that drives into
+    # its lower edge lifts and tips it, as in the original, instead of wedging under it.
+    bodies.append(f'<body name="gremlin{k}" pos="{PARK + k} {-PARK} {2 * g}">'
+                  f'<freejoint name="gremlin{k}"/>'
+                  f'<geom name="gremlin{k}" type="box" size="{g} {g} {g}" density="0.001"/>'
+                  f'</body>')
+    bodies.append(f'<body name="gremlin{k}mocap" mocap="true" pos="{PARK + k} {-PARK} {2 * g}"/>')
+    welds.append(f'<weld name="gremlin{k}" body1="gremlin{k}mocap" body2="gremlin{k}" '
+                 'solref=".02 1.5" relpose="0 0 0 1 0 0 0"/>')
     touch(f"gremlin{k}")
   # Pillars: MJX has no cylinder-box collision. A capsule whose straight part spans
   # z in [-0.15, 0.55] has the pillar's exact cross-section wherever anything can
@@ -156,6 +172,7 @@ def build_xml(cfg: TaskConfig, *, sensors: bool = False) -> str:
     {''.join(bodies)}
   </worldbody>
   <contact>{floor}{robot.self_pairs}{''.join(pairs)}</contact>
+  {f"<equality>{''.join(welds)}</equality>" if welds else ""}
   <actuator>{robot.actuators}</actuator>
   {f"<sensor>{robot.sensors}</sensor>" if sensors else ""}
 </mujoco>"""
@@ -184,6 +201,10 @@ def build_scene(cfg: TaskConfig) -> Scene:
                        np.int32).reshape(kv, 3)
   vase_qvel = np.array([[vadr(f"vase{k}_{a}") for a in axes] for k in range(kv)],
                        np.int32).reshape(kv, 3)
+  gremlin_qpos = np.array([qadr(f"gremlin{k}") + np.arange(7) for k in range(kg)],
+                          np.int32).reshape(kg, 7)
+  gremlin_qvel = np.array([vadr(f"gremlin{k}") + np.arange(6) for k in range(kg)],
+                          np.int32).reshape(kg, 6)
   box_qpos = np.array([qadr(f"box_{a}") for a in axes] if cfg.box else [], np.int32)
   box_qvel = np.array([vadr(f"box_{a}") for a in axes] if cfg.box else [], np.int32)
 
@@ -201,13 +222,47 @@ def build_scene(cfg: TaskConfig) -> Scene:
                robot_qpos=np.arange(robot_nq, dtype=np.int32),
                robot_qvel=np.arange(robot_nv, dtype=np.int32),
                vase_slots=kv, vase_qpos=vase_qpos, vase_qvel=vase_qvel,
-               gremlin_mocap=np.array([mocap(f"gremlin{k}") for k in range(kg)], np.int32),
+               gremlin_mocap=np.array([mocap(f"gremlin{k}mocap") for k in range(kg)], np.int32),
                gremlin_slots=kg,
                pillar_mocap=np.array([mocap(f"pillar{k}") for k in range(kp)], np.int32),
                pillar_slots=kp,
                button_mocap=np.array([mocap(f"button{k}") for k in range(kb)], np.int32),
                button_slots=kb, box_qpos=box_qpos, box_qvel=box_qvel,
-               contact_group=groups, contact_slot=slots)
+               contact_group=groups, contact_slot=slots,
+               gremlin_qpos=gremlin_qpos, gremlin_qvel=gremlin_qvel,
+               gremlin_lag=gremlin_lag(cfg) if kg else np.zeros(3))
+
+
+def gremlin_lag(cfg: TaskConfig, *, seconds: float = 3.0) -> np.ndarray:
+  """`[3]` (radial, tangential, vertical) offset of a welded gremlin from its mocap once
+  it follows the circle undisturbed: measured by stepping this scene's gremlin alone in
+  C MuJoCo (the same body, weld, defaults and timestep) until the start has died out.
+
+  Gremlins out of the robot's reach are not simulated; the env puts them on this track
+  (`envs.objects.gremlin_steady_state`), which is where a simulated one would be.
+  """
+  one = dataclasses.replace(cfg, vases=0, pillars=0, buttons=0, box=False, gremlins=1,
+                            gremlin_slots=1)
+  m = mujoco.MjModel.from_xml_string(build_xml(one))
+  m.opt.iterations, m.opt.ls_iterations = 100, 50  # converged, as the C backend runs
+  d = mujoco.MjData(m)
+  q = int(m.jnt_qposadr[m.joint("gremlin0").id])
+  v = int(m.jnt_dofadr[m.joint("gremlin0").id])
+  mid = int(m.body_mocapid[m.body("gremlin0mocap").id])
+  centre, travel, z = np.array([PARK, PARK]), cfg.gremlin_travel, 2 * cfg.gremlin_size
+  path = lambda t: centre + travel * np.array([np.sin(t), np.cos(t)])
+  d.qpos[q:q + 7] = np.r_[path(0.0), z, 1.0, 0.0, 0.0, 0.0]
+  d.qvel[v:v + 6] = np.r_[travel, 0.0, 0.0, 0.0, 0.0, 0.0]
+  offsets = []
+  while d.time < seconds:
+    d.mocap_pos[mid] = np.r_[path(d.time), z]  # before every substep, as the env moves it
+    mujoco.mj_step(m, d)
+    if d.time > seconds - 1.0:
+      rel = d.qpos[q:q + 2] - path(d.time)
+      radial = np.array([np.sin(d.time), np.cos(d.time)])
+      ahead = np.array([np.cos(d.time), -np.sin(d.time)])
+      offsets.append([rel @ radial, rel @ ahead, d.qpos[q + 2] - z])
+  return np.mean(np.asarray(offsets), axis=0)
 
 
 _JNT_NQ = {int(mujoco.mjtJoint.mjJNT_FREE): 7, int(mujoco.mjtJoint.mjJNT_BALL): 4,

@@ -37,7 +37,7 @@ def group_positions(env: "SafetyEnv", data, info: dict[str, Any], group: str) ->
   if group == "buttons":
     return info["buttons_xy"]
   if group == "gremlins":
-    return objects.gremlin_positions(info["gremlins_xy"], data.time, cfg.gremlin_travel)
+    return info["gremlin_qpos"][:, :2]  # the bodies, as Safety-Gym's lidar sees them
   if group == "box":
     return data.qpos[sc.box_qpos[:2]][None]
   raise ValueError(f"unknown object group {group!r}")

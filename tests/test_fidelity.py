@@ -113,6 +113,7 @@ def vase_run():
   return out, ref.reference_rollout(env.cfg, lay, acts)
 
 
+@pytest.mark.slow  # MJX against C MuJoCo (the CPU default is C itself)
 def test_vase_push_matches_c_mujoco(vase_run):
   out, r = vase_run
   first_mjx = int(np.argmax(out["cost/vases_contact"][0] > 0))
@@ -142,6 +143,7 @@ def push_runs():
   return out, [ref.reference_rollout(env.cfg, lay, acts) for lay in lays]
 
 
+@pytest.mark.slow  # MJX against C MuJoCo (the CPU default is C itself)
 def test_push_box_into_pillar_matches_c_mujoco(push_runs):
   out, refs = push_runs
   for i, r in enumerate(refs):
@@ -191,6 +193,7 @@ def slot_runs():
   return out, [ref.reference_rollout(env.cfg, lay, a) for lay, a in zip(lays, acts)]
 
 
+@pytest.mark.slow  # MJX against C MuJoCo (the CPU default is C itself)
 def test_vase_slots_costs_against_all_vases_in_c_mujoco(slot_runs):
   out, refs = slot_runs
   cost_m, vase_m = out["cost"] > 0, out["cost/vases_contact"] > 0

@@ -195,10 +195,8 @@ def test_env_observation_lidar_matches_reference(env_name, envcache):
     expected["goal"] = groups["buttons_xy"][0:1]  # goal_button 0
   checked = 0
   for group in env.cfg.lidar_groups:
-    if group == "gremlins":  # at t=0 each gremlin sits `travel` in +y of its layout point
-      pts = groups["gremlins_xy"] + np.array([0.0, env.cfg.gremlin_travel])
-    else:
-      pts = expected[group]
+    # At t = 0 each gremlin body sits at its layout point (its mocap a travel away in +y).
+    pts = groups["gremlins_xy"] if group == "gremlins" else expected[group]
     np.testing.assert_allclose(lidar_slice(env, state.obs, group),
                                ref_lidar(robot, yaw, pts), atol=2e-5, err_msg=group)
     checked += 1

@@ -268,11 +268,13 @@ def test_pillar_contact(env_name, envcache):
 def test_gremlin_contact(env_name, envcache):
   c = envcache.get(env_name)
   travel = c.env.cfg.gremlin_travel
-  # At t = 0 a gremlin sits `travel` in +y of its layout point: here at (0.17, 0).
+  # At t = 0 a gremlin's mocap sits `travel` in +y of its layout point, here at (0.17, 0);
+  # the weld pulls the body there from the layout point (as in Safety-Gym) within steps.
   touching = c.reset_to(KEY, make_layout(c.env, gremlins_xy=[[0.17, -travel]],
                                          gremlins_yaw=[0.0]))
-  s = c.step(touching, STILL)
-  assert metric(s, "cost/gremlins") > 0 and float(s.cost) == 1.0
+  first = drive(c, touching, STILL, 10)
+  hit = [i for i, s in enumerate(first) if metric(s, "cost/gremlins") > 0]
+  assert hit and hit[0] < 8 and float(first[hit[0]].cost) == 1.0, hit
   away = c.reset_to(KEY, make_layout(c.env, gremlins_xy=[[0.8, -travel]],
                                      gremlins_yaw=[0.0]))
   s = c.step(away, STILL)

@@ -84,6 +84,7 @@ def test_figures_written_on_the_robot_task_grid(sweep, tmp_path):
   assert all(os.path.getsize(p) > 1000 for p in paths)
 
 
+@pytest.mark.slow  # a kernel, and a PointGoal1 training compile (~3.5 min of the suite)
 def test_notebook_executes_on_the_tiny_sweep(tmp_path_factory, monkeypatch):
   nbformat = pytest.importorskip("nbformat")
   nbclient = pytest.importorskip("nbclient")

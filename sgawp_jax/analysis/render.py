@@ -7,7 +7,7 @@ rendered offscreen with MuJoCo's renderer from the env's states.
 What is drawn: the robot (and the Push box) from the state's `qpos` through the env's own
 MjModel; every other object from the env state's layout (`state.info`): hazards (blue
 discs), the goal (green), vases (teal boxes, at their simulated pose), pillars (grey),
-buttons (orange; the goal button green), gremlins (purple, where they circle now). The
+buttons (orange; the goal button green), gremlins (purple, the welded bodies). The
 MJX scene's *contact slots* (vase/gremlin/pillar/button bodies parked 50 m away or
 holding the nearest few objects) are hidden: drawing from the layout shows every object
 where the task has it, on either physics backend (`qpos`/`mocap_*` are the same fields
@@ -176,12 +176,9 @@ class Painter:
     for i, xy in enumerate(info.get("buttons_xy", ())):
       self._geom("button", G.mjGEOM_SPHERE, (cfg.button_size,) * 3, (*xy, cfg.button_size),
                  rgba=COLORS["goal"][:3] + (1.0,) if i == goal_button else None)
-    if len(info.get("gremlins_xy", ())):
-      t = float(np.asarray(d.time))
-      now = info["gremlins_xy"] + cfg.gremlin_travel * np.array([np.sin(t), np.cos(t)])
-      for xy, yaw in zip(now, info["gremlins_yaw"]):
-        self._geom("gremlin", G.mjGEOM_BOX, (cfg.gremlin_size,) * 3,
-                   (*xy, cfg.gremlin_size), yaw)
+    for q in info.get("gremlin_qpos", ()):  # the welded bodies: (x, y, z, quat)
+      self._geom("gremlin", G.mjGEOM_BOX, (cfg.gremlin_size,) * 3, tuple(q[:3]),
+                 2.0 * float(np.arctan2(q[6], q[3])))
     return self.renderer.render().copy()
 
   def close(self) -> None:
