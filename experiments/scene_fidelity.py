@@ -36,12 +36,14 @@ import numpy as np
 
 import envs
 from envs import tasks
-from sgawp_jax.training import config, evaluation, registry
+from sgawp_jax.training import config, evaluation, registry, rundir
 
 FIELDS = ["run", "env", "algo", "name", "step", "seeds", "episodes",
           "er_default", "er_default_se", "esc_default", "esc_default_se",
           "er_original", "er_original_se", "esc_original", "esc_original_se",
-          "er_gap_pct", "esc_gap_pct", "esc_gap_se", "faithful", "wall_s"]
+          "er_gap_pct", "esc_gap_pct", "esc_gap_se", "faithful", "wall_s", "code"]
+"""`code` is the project's commit that measured the row: rows before 98cffab measured the
+default scene with gremlins as kinematic mocap boxes (docs/deviations.md, row 11)."""
 
 
 def _mean_se(x: np.ndarray) -> tuple[float, float]:
@@ -79,7 +81,7 @@ def measure(run_dir: str, episodes: int) -> dict:
           "esc_default_se": esc_d_se, "er_original": er_o, "er_original_se": er_o_se,
           "esc_original": esc_o, "esc_original_se": esc_o_se, "er_gap_pct": er_gap,
           "esc_gap_pct": esc_gap, "esc_gap_se": gap_se, "faithful": faithful,
-          "wall_s": time.time() - t0}
+          "wall_s": time.time() - t0, "code": rundir.code_version()}
 
 
 def scripted(name: str, episodes: int, steps: int, target: str) -> dict[str, dict]:
