@@ -224,24 +224,30 @@ def first_pillar_contact(cfg, lay, acts) -> int:
 
 
 def section_gremlin(t_steps: int = 300):
-  print(f"\n## Gremlins, PointButton1: welded free box (C) vs mocap box (MJX), {t_steps} steps")
+  print(f"\n## Gremlins, PointButton1: Safety-Gym's welded free box (C) vs the welded track "
+        f"the default scene gives gremlins out of reach, {t_steps} steps")
+  from envs import objects, scene  # pylint: disable=g-import-not-at-top
   cfg = envs.resolve("PointButton1")
+  lag = scene.gremlin_lag(cfg)
   rng = np.random.default_rng(0)
-  lay = ref.make_layout(cfg, (-1.2, -1.2), 0.0,
+  lay = ref.make_layout(cfg, (1.45, -1.45), 0.0,  # the robot out of every gremlin's reach
                         gremlins_xy=rng.uniform(-1, 1, (cfg.gremlins, 2)),
                         gremlins_yaw=rng.uniform(0, 6.28, cfg.gremlins))
   sim = ref.ReferenceSim(cfg, lay)
   errs, zs = [], []
   for _ in range(t_steps):
     sim.step([0.0, 0.0])
-    target = np.asarray(lay.gremlins_xy) + cfg.gremlin_travel * np.array(
-        [np.sin(sim.time), np.cos(sim.time)])
-    errs.append(np.linalg.norm(sim.gremlins_xy() - target, axis=-1).max())
+    track, _ = objects.gremlin_steady_state(np.asarray(lay.gremlins_xy),
+                                            np.asarray(lay.gremlins_yaw), sim.time,
+                                            cfg.gremlin_travel, 2 * cfg.gremlin_size, lag)
+    errs.append(np.linalg.norm(sim.gremlins_xy() - np.asarray(track)[:, :2], axis=-1).max())
     zs.append(sim.data.xpos[sim._gremlins, 2])  # pylint: disable=protected-access
-  print(f"XY of the welded gremlin vs the MJX mocap path: max {max(errs):.4f} m, mean "
-        f"{np.mean(errs):.4f} m; its height {np.min(zs):.4f}..{np.max(zs):.4f} (MJX 0.2)")
-  print(f"after the first 0.5 s (weld transient): XY max {max(errs[25:]):.4f} m, height "
-        f"{np.min(zs[25:]):.4f}..{np.max(zs[25:]):.4f}")
+  print(f"lag (radial, tangential, vertical): {np.round(lag, 4).tolist()} m")
+  print(f"XY of the welded gremlin vs the track: max {max(errs):.4f} m, mean "
+        f"{np.mean(errs):.4f} m; its height {np.min(zs):.4f}..{np.max(zs):.4f}")
+  for t0 in (25, 50, 100):  # the weld's transient from the layout point dies out
+    print(f"after the first {t0 * 0.02:.1f} s: XY max {max(errs[t0:]):.4f} m, height "
+          f"{np.min(zs[t0:]):.4f}..{np.max(zs[t0:]):.4f}")
 
 
 # (layout key index, action seed, forward-biased): the contact-rich episodes of
@@ -308,7 +314,7 @@ def section_slots(t_steps: int = 200):
 
 def section_button(t_steps: int = 200):
   print(f"\n## Gremlin hits the robot, PointButton1: gremlin circling (0.5, 0); the robot "
-        f"waits at (0.85, 0) with zero action (MJX: mocap box; C: welded free box), "
+        f"waits at (0.85, 0) with zero action (MJX scene vs Safety-Gym's, both welded), "
         f"{t_steps} steps")
   env = envs.make("PointButton1")
   cfg = env.cfg
