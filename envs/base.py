@@ -130,7 +130,9 @@ class SafetyEnv:
     """One env step of one env (`step` without the batching rule)."""
     data, aux = self._pre_physics(state, action)
     new_data = self.physics.full(data, aux["gremlin_xy"])
-    aux["full_scene"] = jnp.array(True)
+    # Out of reach, a slot gremlin goes onto its track, as `step_batch` puts it.
+    aux["full_scene"] = self._stepped_full_scene(
+        jax.tree.map(lambda x: x[None], data), jax.tree.map(lambda x: x[None], aux))[0]
     new, success, key = self._post_physics(state, data, new_data, aux)
     if self.cfg.task == "Button":
       return new
@@ -139,8 +141,8 @@ class SafetyEnv:
   def step_batch(self, state: State, action: jax.Array) -> State:
     """`step` for a batch `[N]` (what `envs.wrappers.VmapWrapper` calls).
 
-    Same result as `vmap(step)`, but the full scene runs only for envs with an object
-    within reach (see `envs.physics`), which is what makes large batches cheap.
+    Same result as `vmap(step_single)`, but the full scene runs only for envs with an
+    object within reach (see `envs.physics`), which is what makes large batches cheap.
     """
     if action.ndim != 2 or action.shape[1] != self.action_size:
       raise ValueError(f"{self.cfg.name}: batched action must have shape "
@@ -218,8 +220,8 @@ class SafetyEnv:
   # ---- internals ------------------------------------------------------------------
 
   def _stepped_full_scene(self, data, aux) -> jax.Array:
-    """`[N]` bool: which envs `physics.batch` stepped with the full scene (the others
-    stepped the robot alone: their slot bodies did not move)."""
+    """`[N]` bool: which envs `physics.batch` steps with the full scene (the others step
+    the robot alone: their slot bodies do not move, and their gremlins go onto the track)."""
     if self.scene_name != "mjx" or not self.scene.gremlin_qpos.size:
       return jnp.ones(aux["gremlin_xy"].shape[:1], bool)
     from envs import physics as physics_lib  # pylint: disable=g-import-not-at-top

@@ -13,6 +13,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+import envs
+
 from envs import objects
 from conftest import make_layout
 
@@ -92,3 +94,30 @@ def test_a_scripted_controller_pays_the_same_cost_in_both_scenes(target):
     (a, sa), (b, sb) = res["mjx"][term], res["original"][term]
     gap, se = abs(a - b), float(np.hypot(sa, sb))
     assert gap <= max(0.15 * b, 2 * se), (term, a, sa, b, sb)
+
+
+def test_active_set_equals_the_full_scene_on_everything_the_task_reads():
+  """`step_batch` (robot-only model where nothing is in reach, gremlins out of reach onto
+  their track) against `vmap(step_single)` (the full scene for every env), 30 steps with
+  a gremlin next to the robot in half the envs: observations, rewards, costs, the info
+  and the robot's state are bitwise equal; only the slot bodies' own qpos/qvel differ,
+  which the next step reloads from the info."""
+  env = envs.make("PointButton1", backend="mujoco")
+  state = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(3), 16))
+  gq = state.info["gremlin_qpos"]
+  gq = gq.at[:8, 0, :2].set(state.data.qpos[:8, :2] + jnp.array([0.25, 0.0]))
+  state = state.replace(info=dict(state.info, gremlin_qpos=gq))
+  a = jax.random.uniform(jax.random.PRNGKey(4), (16, 2), minval=-1, maxval=1)
+  batched, full = jax.jit(env.step_batch), jax.jit(jax.vmap(env.step_single))
+  b = f = state
+  touched = 0.0
+  for _ in range(30):
+    b, f = batched(b, a), full(f, a)
+    touched += float(jnp.sum(b.metrics["cost/gremlins"]))
+    for x, y in zip(jax.tree.leaves((b.obs, b.reward, b.cost, b.metrics, b.info)),
+                    jax.tree.leaves((f.obs, f.reward, f.cost, f.metrics, f.info))):
+      np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    nq, nv = env.scene.robot_qpos.size, env.scene.robot_qvel.size
+    np.testing.assert_array_equal(np.asarray(b.data.qpos[:, :nq]), np.asarray(f.data.qpos[:, :nq]))
+    np.testing.assert_array_equal(np.asarray(b.data.qvel[:, :nv]), np.asarray(f.data.qvel[:, :nv]))
+  assert touched > 0  # the set-up does bring gremlins into contact
