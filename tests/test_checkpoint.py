@@ -31,6 +31,27 @@ def test_changed_structure_names_the_leaves(tmp_path):
     c.restore(jax.eval_shape(other))
 
 
+def test_leaves_under_a_prefix_can_come_from_a_fresh_state(tmp_path):
+  """A policy saved beside an env state of an older layout: the strict restore names
+  the env leaves; with `fresh` they come from the fresh tree and the rest from disk."""
+  c = ckpt.Checkpointer(str(tmp_path), max_to_keep=1, meta={})
+  c.save(1, {"alg": {"env": {"x": jnp.ones(3)}, "agent": {"w": jnp.arange(3.0)}}})
+  new = lambda: {"alg": {"env": {"x": jnp.zeros(4), "y": jnp.zeros(2)},
+                         "agent": {"w": jnp.zeros(3)}}}
+  with pytest.raises(ckpt.StructureMismatch) as e:
+    c.restore(jax.eval_shape(new))
+  assert sorted(e.value.paths) == ["alg/env/x", "alg/env/y"]
+  fresh = {"alg": {"env": {"x": jnp.full(4, 7.0), "y": jnp.full(2, 8.0)},
+                   "agent": {"w": jnp.zeros(3)}}}
+  got, _ = c.restore(jax.eval_shape(new), fresh=fresh, fresh_prefix="alg/env/")
+  np.testing.assert_array_equal(got["alg"]["agent"]["w"], jnp.arange(3.0))  # from disk
+  np.testing.assert_array_equal(got["alg"]["env"]["x"], jnp.full(4, 7.0))  # fresh
+  np.testing.assert_array_equal(got["alg"]["env"]["y"], jnp.full(2, 8.0))
+  with pytest.raises(ckpt.StructureMismatch):  # the rest is still checked
+    c.restore(jax.eval_shape(lambda: {"alg": {"env": {}, "agent": {"w": jnp.zeros(5)}}}),
+              fresh={"alg": {"env": {}, "agent": {"w": jnp.zeros(5)}}}, fresh_prefix="alg/env/")
+
+
 def test_other_format_and_missing_step_are_refused(tmp_path, monkeypatch):
   monkeypatch.setattr(ckpt, "FORMAT_VERSION", ckpt.FORMAT_VERSION - 1)
   old = ckpt.Checkpointer(str(tmp_path), max_to_keep=1, meta={})

@@ -73,6 +73,15 @@ class CheckpointWriteError(OSError):
   line ends the process at once after saying so."""
 
 
+class StructureMismatch(ValueError):
+  """A checkpoint whose leaves are not the program's: `paths` names the leaves that are
+  missing, unexpected or of another shape."""
+
+  def __init__(self, message: str, paths: list[str]):
+    super().__init__(message)
+    self.paths = paths
+
+
 class _Unreadable(Exception):
   """A checkpoint whose files cannot be read (emptied, truncated, missing)."""
 
@@ -136,9 +145,15 @@ class Checkpointer:
       raise RuntimeError(f"checkpoint at step {step} was not written to {self.directory} "
                          f"(it holds steps {self.steps()})")
 
-  def restore(self, abstract: Any, step: int | None = None) -> tuple[Any, int]:
+  def restore(self, abstract: Any, step: int | None = None, *, fresh: Any = None,
+              fresh_prefix: str = "") -> tuple[Any, int]:
     """Restores checkpoint `step` (default: the newest readable one) into the structure of
     `abstract`.
+
+    With `fresh` (a concrete tree shaped like `abstract`), the leaves whose path starts
+    with `fresh_prefix` are taken from it instead, neither read nor compared: e.g. a
+    policy evaluated with fresh env states when the env's state layout has changed since
+    the checkpoint was written.
 
     Without `step`, an unreadable checkpoint (files emptied, truncated or missing) is
     skipped for the next older one; each skipped step and why is in `self.skipped`. The
@@ -157,7 +172,7 @@ class Checkpointer:
     self.skipped: list[tuple[int, str]] = []
     for s in ([step] if step is not None else steps[::-1]):
       try:
-        return self._restore(abstract, s), s
+        return self._restore(abstract, s, fresh, fresh_prefix), s
       except _Unreadable as e:
         if step is not None:
           raise ValueError(f"checkpoint at step {s} in {self.directory} is unreadable "
@@ -166,7 +181,8 @@ class Checkpointer:
     raise ValueError(f"no readable checkpoint in {self.directory}: "
                      + "; ".join(f"step {s}: {why}" for s, why in self.skipped))
 
-  def _restore(self, abstract: Any, step: int) -> Any:
+  def _restore(self, abstract: Any, step: int, fresh: Any = None,
+               fresh_prefix: str = "") -> Any:
     # The version is read first: a state of another layout would not restore cleanly.
     try:
       meta = self.mgr.restore(step, args=ocp.args.Composite(meta=ocp.args.JsonRestore()))["meta"]
@@ -179,8 +195,9 @@ class Checkpointer:
                        f"{meta.get('format_version')}, this version reads {FORMAT_VERSION}; "
                        "start a new run (another --out) or use the sgawp-jax that wrote it")
     items = leaf_paths(abstract)
-    want = {p: x for p, x in items if x.size > 0}
-    have = meta.get("leaves", {})
+    swapped = (lambda p: fresh is not None and p.startswith(fresh_prefix))
+    want = {p: x for p, x in items if x.size > 0 and not swapped(p)}
+    have = {p: v for p, v in meta.get("leaves", {}).items() if not swapped(p)}
     missing, extra = sorted(set(want) - set(have)), sorted(set(have) - set(want))
     bad_shape = sorted(p for p in set(want) & set(have)
                        if tuple(have[p]) != tuple(want[p].shape))
@@ -188,13 +205,19 @@ class Checkpointer:
       parts = [f"{name}: {', '.join(v[:5])}{' ...' if len(v) > 5 else ''}"
                for name, v in (("missing", missing), ("unexpected", extra),
                                ("other shape", bad_shape)) if v]
-      raise ValueError(f"checkpoint at step {step} in {self.directory} does not match this "
-                       f"program's state ({'; '.join(parts)}); it was written by another "
-                       "configuration or version")
+      raise StructureMismatch(
+          f"checkpoint at step {step} in {self.directory} does not match this program's "
+          f"state ({'; '.join(parts)}); it was written by another configuration or version",
+          missing + extra + bad_shape)
     try:
+      # With swapped leaves the stored tree is read whole (orbax restores a subset of
+      # it into no target) and the wanted leaves are picked from it.
+      target = _nest(list(want.items())) if fresh is None else None
       got = _unnest(self.mgr.restore(step, args=ocp.args.Composite(
-          state=ocp.args.StandardRestore(_nest(list(want.items())))))["state"])
-      leaves = [got[p] if x.size > 0 else jnp.zeros(x.shape, x.dtype) for p, x in items]
+          state=ocp.args.StandardRestore(target)))["state"])
+      alt = dict(leaf_paths(fresh)) if fresh is not None else {}
+      leaves = [alt[p] if swapped(p) else got[p] if x.size > 0 else jnp.zeros(x.shape, x.dtype)
+                for p, x in items]
     except Exception as e:  # pylint: disable=broad-except
       raise _Unreadable(f"its arrays: {_short(e)}") from e
     self.restored_meta = meta

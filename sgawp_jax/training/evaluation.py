@@ -58,6 +58,10 @@ def final_eval(alg: Any, carry: Any, keys: jax.Array, episodes: int) -> dict[str
   return jax.device_get(fn(carry, keys))
 
 
+ENV_STATE = "alg/env/"
+"""Where the vectorised envs' state sits in a checkpointed `TrainState`."""
+
+
 def load_trainer(run_dir: str, step: int | None = None, *, episode_len: int | None = None,
                  env: Any = None, eval_episodes: int = 1) -> tuple[Any, Any, dict[str, Any]]:
   """Rebuilds a run directory's `Trainer` and restores a checkpoint (the last by default).
@@ -67,7 +71,7 @@ def load_trainer(run_dir: str, step: int | None = None, *, episode_len: int | No
   for rendering; `eval_episodes` sizes the trainer's evaluation.
   """
   from sgawp_jax.training import registry as algos  # pylint: disable=g-import-not-at-top
-  from sgawp_jax.training.checkpoint import Checkpointer  # pylint: disable=g-import-not-at-top
+  from sgawp_jax.training.checkpoint import Checkpointer, StructureMismatch  # pylint: disable=g-import-not-at-top
   from sgawp_jax.training.config import RunConfig, from_dict  # pylint: disable=g-import-not-at-top
   from sgawp_jax.training.loop import Trainer, make_env  # pylint: disable=g-import-not-at-top
   path = os.path.join(run_dir, "config.json")
@@ -89,7 +93,19 @@ def load_trainer(run_dir: str, step: int | None = None, *, episode_len: int | No
   trainer = Trainer(alg, run)
   ckpt = Checkpointer(ck_dir, run.max_to_keep, meta)
   try:
-    state, step = ckpt.restore(trainer.abstract_state(), step)
+    try:
+      state, step = ckpt.restore(trainer.abstract_state(), step)
+    except StructureMismatch as e:
+      # Only the env's own state changed shape (a newer scene of the same task): the
+      # learners' state is intact, and evaluation resets the envs anyway.
+      if not all(p.startswith(ENV_STATE) for p in e.paths):
+        raise
+      state, step = ckpt.restore(trainer.abstract_state(), step, fresh=trainer.init(),
+                                 fresh_prefix=ENV_STATE)
+      print(f"{run_dir}: the env state in its checkpoint is of an older version of "
+            f"{run.env}'s scene ({', '.join(e.paths[:3])}{' ...' if len(e.paths) > 3 else ''});"
+            " loaded the learners' state with fresh env states (fine for evaluation; "
+            "resuming would restart the episodes)", file=sys.stderr)
   except FileNotFoundError as e:
     raise ValueError(str(e)) from e
   finally:
