@@ -70,6 +70,7 @@ def test_near_flags_the_envs_next_to_a_vase(setup):
   assert (~np.asarray(need[4:]))[far].all()
 
 
+@pytest.mark.slow  # MJX's active set (~1 min of compiles); the C backend's: test_mujoco_backend
 def test_step_batch_matches_vmapped_step(setup):
   env, state, action, full, batch = setup
   for a, b in zip(_run(full, state, action), _run(batch, state, action)):
@@ -88,6 +89,7 @@ def test_step_batch_matches_vmapped_step(setup):
   assert moved.max() > 0.0
 
 
+@pytest.mark.slow  # MJX's active set (~1 min of compiles); the C backend's: test_mujoco_backend
 def test_chunk_size_does_not_change_the_result(setup):
   env, state, action, _, batch = setup
   data, aux = jax.vmap(env._pre_physics)(state, action)  # pylint: disable=protected-access
