@@ -96,12 +96,15 @@ def config_diff(stored: dict[str, Any], requested: dict[str, Any],
 
 def code_version() -> str:
   """The project's commit (`<hash>`, `<hash>+dirty` with uncommitted changes, or `unknown`
-  outside a git checkout): the configs' defaults move with the code, so a run records it."""
+  outside a git checkout): the configs' defaults move with the code, so a run records it.
+  Changes under `experiments/results/` (the committed results a sweep is writing) are not
+  changes of the code."""
   root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
   try:
     head = subprocess.run(["git", "-C", root, "rev-parse", "--short", "HEAD"],
                           capture_output=True, text=True, timeout=10).stdout.strip()
-    dirty = subprocess.run(["git", "-C", root, "status", "--porcelain", "--untracked-files=no"],
+    dirty = subprocess.run(["git", "-C", root, "status", "--porcelain", "--untracked-files=no",
+                            "--", ".", ":(exclude)experiments/results"],
                            capture_output=True, text=True, timeout=10).stdout.strip()
   except (OSError, subprocess.SubprocessError):
     return "unknown"
