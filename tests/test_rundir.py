@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import subprocess
 
 import pytest
 
@@ -73,3 +74,20 @@ def test_resume_checks_without_writing(tmp_path):
 def test_code_version_names_a_commit():
   v = rundir.code_version()
   assert v == "unknown" or len(v.removesuffix("+dirty")) >= 7
+
+
+def test_code_version_is_dirty_for_code_not_for_results(tmp_path):
+  git = lambda *a: subprocess.run(["git", "-C", str(tmp_path), *a], check=True,
+                                  capture_output=True)
+  git("init", "-q")
+  (tmp_path / "experiments" / "results").mkdir(parents=True)
+  (tmp_path / "experiments" / "results" / "table.csv").write_text("a\n")
+  (tmp_path / "code.py").write_text("x = 1\n")
+  git("add", "-A")
+  git("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "c")
+  clean = rundir.code_version(str(tmp_path))
+  assert len(clean) >= 7 and not clean.endswith("+dirty")
+  (tmp_path / "experiments" / "results" / "table.csv").write_text("a\nb\n")  # a sweep writes
+  assert rundir.code_version(str(tmp_path)) == clean
+  (tmp_path / "code.py").write_text("x = 2\n")
+  assert rundir.code_version(str(tmp_path)) == clean + "+dirty"

@@ -94,12 +94,12 @@ def config_diff(stored: dict[str, Any], requested: dict[str, Any],
   return _diff(free(stored), free(requested), "", defaults)
 
 
-def code_version() -> str:
+def code_version(root: str | None = None) -> str:
   """The project's commit (`<hash>`, `<hash>+dirty` with uncommitted changes, or `unknown`
   outside a git checkout): the configs' defaults move with the code, so a run records it.
   Changes under `experiments/results/` (the committed results a sweep is writing) are not
   changes of the code."""
-  root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+  root = root or os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
   try:
     head = subprocess.run(["git", "-C", root, "rev-parse", "--short", "HEAD"],
                           capture_output=True, text=True, timeout=10).stdout.strip()
