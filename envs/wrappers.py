@@ -231,11 +231,16 @@ def _select(done: jax.Array, new: Any, old: Any) -> Any:
 class AutoResetWrapper(Wrapper):
   """Resets finished envs (of a batched env) to a fresh random layout.
 
-  The reset runs under one `lax.cond` on `any(done)`: episodes mostly end together at
-  the time limit, so the layout sampler is paid about once per episode, not every step.
-  Each env draws its reset key from its own `info["rng"]`, so results do not depend on
-  which other envs finished.
+  The reset runs under one `lax.cond` on `any(done)`, and only for the envs that are
+  done: they are gathered in chunks of `ceil(N / RESET_CHUNKS)` (a `lax.while_loop`
+  over as many chunks as needed), so the layout sampler is paid once per finished
+  episode, also when staggered starts end the episodes in groups (rejection sampling
+  is costly on Button: ~2.6 % of PointButton2's whole-layout draws succeed, as in
+  Safety-Gym). Each env draws its reset key from its own `info["rng"]`, so results do
+  not depend on which other envs finished.
   """
+
+  RESET_CHUNKS = 8
 
   def _add_final(self, state: State) -> State:
     info = dict(state.info)
@@ -262,16 +267,34 @@ class AutoResetWrapper(Wrapper):
     info["final_length"] = jnp.where(done, nstate.info["steps"], 0)
     nstate = nstate.replace(info=info)
 
-    def do_reset(s: State) -> State:
+    def reset_some(s: State) -> State:
+      """`s` with the envs at `idx` (`[m]`, past-the-end entries dropped) reset."""
       keys = jax.vmap(lambda k: jax.random.split(k)[1])(s.info["rng"])
       fresh = self.env.reset(keys)
       # Physics, obs and task bookkeeping come from the fresh episode; the step's
       # reward/cost/flags and the final-episode summaries stay with the caller.
       keep = ("final_obs", "final_return", "final_cost", "final_length")
       finfo = dict(fresh.info, **{k: s.info[k] for k in keep})
-      merged = fresh.replace(reward=s.reward, cost=s.cost, terminated=s.terminated,
-                             truncated=s.truncated, metrics=s.metrics, info=finfo)
-      return _select(done, merged, s)
+      return fresh.replace(reward=s.reward, cost=s.cost, terminated=s.terminated,
+                           truncated=s.truncated, metrics=s.metrics, info=finfo)
+
+    def do_reset(s: State) -> State:
+      n = done.shape[0]
+      m = max(1, -(-n // self.RESET_CHUNKS))
+      order = jnp.argsort(~done, stable=True)  # the done envs first, in index order
+      count = jnp.sum(done)
+      order = jnp.concatenate([order, jnp.full(((-n) % m,), n, order.dtype)])
+      order = jnp.where(jnp.arange(order.shape[0]) < count, order, n)
+
+      def body(carry):
+        i, out = carry
+        idx = jax.lax.dynamic_slice_in_dim(order, i * m, m)
+        take = lambda x: jnp.take(x, idx, axis=0, mode="clip")
+        sub = reset_some(jax.tree.map(take, s))
+        return i + 1, jax.tree.map(lambda o, x: o.at[idx].set(x, mode="drop"), out, sub)
+
+      _, out = jax.lax.while_loop(lambda c: c[0] * m < count, body, (jnp.array(0), s))
+      return out
 
     return jax.lax.cond(jnp.any(done), do_reset, lambda s: s, nstate)
 
