@@ -131,8 +131,7 @@ class SafetyEnv:
     data, aux = self._pre_physics(state, action)
     new_data = self.physics.full(data, aux["gremlin_xy"])
     # Out of reach, a slot gremlin goes onto its track, as `step_batch` puts it.
-    aux["full_scene"] = self._stepped_full_scene(
-        jax.tree.map(lambda x: x[None], data), jax.tree.map(lambda x: x[None], aux))[0]
+    aux["full_scene"] = self._near(data, aux["gremlin_xy"])
     new, success, key = self._post_physics(state, data, new_data, aux)
     if self.cfg.task == "Button":
       return new
@@ -149,7 +148,7 @@ class SafetyEnv:
                        f"(num_envs, {self.action_size}), got {action.shape}")
     data, aux = jax.vmap(self._pre_physics)(state, action)
     new_data = self.physics.batch(data, aux["gremlin_xy"], state.info)
-    aux["full_scene"] = self._stepped_full_scene(data, aux)
+    aux["full_scene"] = jax.vmap(self._near)(data, aux["gremlin_xy"])
     new, success, key = jax.vmap(self._post_physics)(state, data, new_data, aux)
     if self.cfg.task == "Button":
       return new
@@ -219,20 +218,18 @@ class SafetyEnv:
 
   # ---- internals ------------------------------------------------------------------
 
-  def _stepped_full_scene(self, data, aux) -> jax.Array:
-    """`[N]` bool: which envs `physics.batch` steps with the full scene (the others step
-    the robot alone: their slot bodies do not move, and their gremlins go onto the track)."""
+  def _near(self, data, gremlin_xy) -> jax.Array:
+    """`[]` bool for one env: does `physics.batch` step it with the full scene (else the
+    robot alone: its slot bodies do not move, and its gremlins go onto the track)?"""
     if self.scene_name != "mjx" or not self.scene.gremlin_qpos.size:
-      return jnp.ones(aux["gremlin_xy"].shape[:1], bool)
+      return jnp.array(True)
     from envs import physics as physics_lib  # pylint: disable=g-import-not-at-top
-    return jax.vmap(lambda d, g: physics_lib.near(self.cfg, self.scene, self.robot, d, g))(
-        data, aux["gremlin_xy"])
+    return physics_lib.near(self.cfg, self.scene, self.robot, data, gremlin_xy)
 
   def _gremlins_after(self, info, new_data, aux) -> dict[str, jax.Array]:
     """Every gremlin's free-joint pose `[G, 7]` and velocity `[G, 6]` after the step: the
-    simulated state of
-    those in a slot of a full-scene step, the undisturbed welded track
-    (`objects.gremlin_steady_state`) for the rest (nothing could touch them)."""
+    simulated state of those in a slot of a full-scene step, the undisturbed welded
+    track (`objects.gremlin_steady_state`) for the rest (nothing could touch them)."""
     cfg, sc = self.cfg, self.scene
     qpos, qvel = objects.gremlin_steady_state(info["gremlins_xy"], info["gremlins_yaw"],
                                               new_data.time, cfg.gremlin_travel,
