@@ -21,7 +21,7 @@ import numpy as np
 from mujoco import mjx
 import mujoco
 
-from envs import objects
+from envs import chunked, objects
 from envs.registry import TaskConfig
 from envs.robots import ROBOTS
 from envs.scene import Scene, build_xml
@@ -135,27 +135,9 @@ class Physics:
       need: `[N]` bool from `near`.
       chunk: envs per full-scene call (default `ceil(N / 32)`, measured best at N=512).
     """
-    n = need.shape[0]
-    m = int(chunk or max(1, -(-n // 32)))
-    out = jax.vmap(self.light)(data)
-    # Near envs first, in index order; padding entries point past the end (dropped).
-    order = jnp.argsort(~need, stable=True)
-    count = jnp.sum(need)
-    pad = (-n) % m
-    order = jnp.concatenate([order, jnp.full((pad,), n, order.dtype)])
-    valid = jnp.concatenate([jnp.arange(n) < count, jnp.zeros((pad,), bool)])
-    order = jnp.where(valid, order, n)
-
-    def body(carry):
-      i, out = carry
-      idx = jax.lax.dynamic_slice_in_dim(order, i * m, m)
-      take = lambda x: jnp.take(x, idx, axis=0, mode="clip")
-      sub = jax.vmap(self.full)(jax.tree.map(take, data), take(gremlin_xy))
-      out = jax.tree.map(lambda o, s: o.at[idx].set(s, mode="drop"), out, sub)
-      return i + 1, out
-
-    _, out = jax.lax.while_loop(lambda c: c[0] * m < count, body, (jnp.array(0), out))
-    return out
+    m = int(chunk or chunked.chunk_size(need.shape[0], 32))
+    full = lambda d_g: jax.vmap(self.full)(*d_g)
+    return chunked.update_rows(need, full, (data, gremlin_xy), jax.vmap(self.light)(data), m)
 
 
 def near(cfg: TaskConfig, sc: Scene, robot, data, gremlin_xy: jax.Array) -> jax.Array:

@@ -19,6 +19,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
+from envs import chunked
 from envs.types import State
 
 
@@ -268,7 +269,7 @@ class AutoResetWrapper(Wrapper):
     nstate = nstate.replace(info=info)
 
     def reset_some(s: State) -> State:
-      """`s` with the envs at `idx` (`[m]`, past-the-end entries dropped) reset."""
+      """`[m]` gathered envs `s`, each reset to a fresh episode."""
       keys = jax.vmap(lambda k: jax.random.split(k)[1])(s.info["rng"])
       fresh = self.env.reset(keys)
       # Physics, obs and task bookkeeping come from the fresh episode; the step's
@@ -279,22 +280,8 @@ class AutoResetWrapper(Wrapper):
                            truncated=s.truncated, metrics=s.metrics, info=finfo)
 
     def do_reset(s: State) -> State:
-      n = done.shape[0]
-      m = max(1, -(-n // self.RESET_CHUNKS))
-      order = jnp.argsort(~done, stable=True)  # the done envs first, in index order
-      count = jnp.sum(done)
-      order = jnp.concatenate([order, jnp.full(((-n) % m,), n, order.dtype)])
-      order = jnp.where(jnp.arange(order.shape[0]) < count, order, n)
-
-      def body(carry):
-        i, out = carry
-        idx = jax.lax.dynamic_slice_in_dim(order, i * m, m)
-        take = lambda x: jnp.take(x, idx, axis=0, mode="clip")
-        sub = reset_some(jax.tree.map(take, s))
-        return i + 1, jax.tree.map(lambda o, x: o.at[idx].set(x, mode="drop"), out, sub)
-
-      _, out = jax.lax.while_loop(lambda c: c[0] * m < count, body, (jnp.array(0), s))
-      return out
+      m = chunked.chunk_size(done.shape[0], self.RESET_CHUNKS)
+      return chunked.update_rows(done, reset_some, s, s, m)
 
     return jax.lax.cond(jnp.any(done), do_reset, lambda s: s, nstate)
 

@@ -73,16 +73,24 @@ def test_near_flags_the_envs_next_to_a_vase(setup):
 @pytest.mark.slow  # MJX's active set (~1 min of compiles); the C backend's: test_mujoco_backend
 def test_step_batch_matches_vmapped_step(setup):
   env, state, action, full, batch = setup
-  for a, b in zip(_run(full, state, action), _run(batch, state, action)):
+  # The Car bumps the 8e-6 kg vase, which springs off: the vase's path is ill-conditioned.
+  # A full-scene call for 1 env and for 8 round differently (2e-8 m after two steps), and
+  # in the third step that gap became 5e-3 m in the vase's position and a flipped contact
+  # (4 contacts against 0) under the suite's XLA flags, while the robots stayed within
+  # 4e-5 m. So the Car's vases are compared over the first two steps (in which they are
+  # already pushed), its robots over all of them; Point's push is well-conditioned.
+  vase_steps = STEPS if env.cfg.robot == "Point" else 2
+  for t, (a, b) in enumerate(zip(_run(full, state, action), _run(batch, state, action))):
     np.testing.assert_allclose(a.data.qpos[:, :2], b.data.qpos[:, :2], atol=1e-3)
-    # The Car's push on the 8e-6 kg vase amplifies rounding (a full-scene call for 1 env
-    # vs 8 differs by 3e-8 m after one step) about tenfold per step: measured 0.0056 m
-    # after 5 steps; Point's push 0.
-    np.testing.assert_allclose(a.info["vase_qpos"][..., :2], b.info["vase_qpos"][..., :2],
-                               atol=1e-3 if env.cfg.robot == "Point" else 1e-2)
-    np.testing.assert_allclose(a.reward, b.reward, atol=1e-4)
+    # The reward is the change in goal distance: the robots' gap (the Car's grows to
+    # ~3e-4 m after five steps of vase bumps).
+    np.testing.assert_allclose(a.reward, b.reward, atol=1e-4 if vase_steps == STEPS else 1e-3)
     np.testing.assert_array_equal(a.cost, b.cost)
-    np.testing.assert_allclose(a.metrics["cost/vases_contact"], b.metrics["cost/vases_contact"])
+    if t < vase_steps:
+      np.testing.assert_allclose(a.info["vase_qpos"][..., :2], b.info["vase_qpos"][..., :2],
+                                 atol=1e-3)
+      np.testing.assert_array_equal(a.metrics["cost/vases_contact"],
+                                    b.metrics["cost/vases_contact"])
   # The pushed vases did move: the full scene ran for those envs.
   moved = np.linalg.norm(np.asarray(b.info["vase_qpos"][:4, 0, :2]
                                     - state.info["vase_qpos"][:4, 0, :2]), axis=-1)
