@@ -10,7 +10,8 @@ same evaluation keys (so the same layouts) in `envs.make(env)` (the default scen
 MuJoCo) and in `envs.make(env, scene="original")`. Per scene: ER and ESC, the mean over
 all episodes of all seeds and its standard error; then the gaps and whether they pass:
 ESC within 2 standard errors of the gap and within 15 %, ER within 10 %.
-The table is appended to (one row per run), so several runs can be measured one by one.
+The table is appended to (one row per run), so several runs can be measured one by one;
+`table.md` beside it shows the latest row of each run (`--markdown` rewrites it alone).
 
     python experiments/scene_fidelity.py --scripted PointButton1 [--target goal|gremlin]
         [--episodes 50] [--steps 1000]
@@ -84,6 +85,40 @@ def measure(run_dir: str, episodes: int) -> dict:
           "wall_s": time.time() - t0, "code": rundir.code_version()}
 
 
+def write_markdown(table_csv: str) -> str:
+  """Writes `table.md` beside `table_csv`: the latest row of each run, by robot and task;
+  returns its path."""
+  with open(table_csv, newline="") as f:
+    rows = {r["run"]: r for r in csv.DictReader(f)}  # a later row of a run replaces it
+  robots, tasks_ = ("Point", "Car", "Doggo"), ("Goal", "Button", "Push")
+  def order(r):
+    env = r["env"]
+    robot = next(i for i, x in enumerate(robots) if env.startswith(x))
+    task = next(i for i, x in enumerate(tasks_) if x in env)
+    return robot, task, env[-1], r["algo"], r["run"]
+  lines = ["| env | policy | seeds x episodes | default ER / ESC | original ER / ESC | "
+           "ER gap (s.e.), % | ESC gap (s.e.) | faithful | run |", "|" + "---|" * 9]
+  for r in sorted(rows.values(), key=order):
+    f = lambda k: float(r[k])
+    lines.append(
+        f"| {r['env']} | {r['name']}, step {r['step']} | {r['seeds']} x {r['episodes']} | "
+        f"{f('er_default'):.2f} ± {f('er_default_se'):.2f} / {f('esc_default'):.1f} ± "
+        f"{f('esc_default_se'):.1f} | {f('er_original'):.2f} ± {f('er_original_se'):.2f} / "
+        f"{f('esc_original'):.1f} ± {f('esc_original_se'):.1f} | "
+        f"{f('er_default') - f('er_original'):+.2f} ({math.hypot(f('er_default_se'), f('er_original_se')):.2f}), "
+        f"{f('er_gap_pct'):+.0f} % | "
+        f"{f('esc_gap_pct'):+.0f} % ({f('esc_gap_se'):.1f}) | "
+        f"{'yes' if r['faithful'] == 'True' else '**no**'} | `{r['run']}` ({r['code']}) |")
+  out = os.path.join(os.path.dirname(table_csv), "table.md")
+  head = ("Policy-level fidelity (`experiments/scene_fidelity.py`): each run's deterministic "
+          "policy on the same layouts in the default scene and in Safety-Gym's; the latest "
+          "measurement of each run (earlier ones stay in table.csv). Faithful: ESC within 2 "
+          "s.e. of the gap and within 15 %, ER within 10 %.\n\n")
+  with open(out, "w") as fh:
+    fh.write(head + "\n".join(lines) + "\n")
+  return out
+
+
 def scripted(name: str, episodes: int, steps: int, target: str) -> dict[str, dict]:
   """Per scene: `{"reward", "cost", "goals", "cost/<term>": mean steps with the term > 0}`
   of `episodes` episodes of `steps` steps of the scripted controller (Point robots)."""
@@ -126,6 +161,8 @@ def main(argv: list[str] | None = None) -> None:
   p.add_argument("--scripted", metavar="ENV", help="a scripted controller on ENV instead")
   p.add_argument("--target", choices=("goal", "gremlin"), default="goal")
   p.add_argument("--steps", type=int, default=1000, help="steps per scripted episode")
+  p.add_argument("--markdown", action="store_true",
+                 help="only (re)write table.md from --out's rows")
   a = p.parse_args(argv)
   if a.episodes < 2:
     p.error("--episodes must be >= 2 (a standard error needs two episodes)")
@@ -136,6 +173,9 @@ def main(argv: list[str] | None = None) -> None:
     for k in res["mjx"]:
       (m, ms), (o, os_) = res["mjx"][k], res["original"][k]
       print(f"  {k:22s} default {m:8.2f} ± {ms:5.2f}   original {o:8.2f} ± {os_:5.2f}")
+    return
+  if a.markdown and not a.runs:
+    print("wrote", write_markdown(a.out))
     return
   if not a.runs:
     p.error("give run directories, or --scripted ENV")
@@ -159,6 +199,7 @@ def main(argv: list[str] | None = None) -> None:
           f"{row['esc_original']:.1f} ± {row['esc_original_se']:.1f}; gaps ER "
           f"{row['er_gap_pct']:+.0f} %, ESC {row['esc_gap_pct']:+.0f} % -> "
           f"{'faithful' if row['faithful'] else 'NOT faithful'}", flush=True)
+  print("wrote", write_markdown(a.out))
 
 
 if __name__ == "__main__":

@@ -1,0 +1,37 @@
+"""experiments/scene_fidelity.py's table.md: the latest row of each run, by robot and task."""
+
+import csv
+import os
+import sys
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
+                                "experiments"))
+import scene_fidelity  # pylint: disable=g-import-not-at-top,wrong-import-position
+
+
+def _row(run, env, esc_d, code, faithful=True):
+  r = {k: "1" for k in scene_fidelity.FIELDS}
+  r.update(run=run, env=env, algo="ppo-lag", name="PPO-Lag", step="1000", seeds="1",
+           episodes="100", er_default="2.0", er_default_se="0.3", er_original="1.5",
+           er_original_se="0.4", esc_default=str(esc_d), esc_original="20", esc_gap_se="2.5",
+           er_gap_pct="33.3", esc_gap_pct="0", faithful=str(faithful), code=code)
+  return r
+
+
+def test_markdown_keeps_the_latest_row_of_each_run_in_robot_task_order(tmp_path):
+  path = str(tmp_path / "table.csv")
+  with open(path, "w", newline="") as f:
+    w = csv.DictWriter(f, scene_fidelity.FIELDS)
+    w.writeheader()
+    w.writerow(_row("runs/car", "CarGoal1", 11, "aaa", faithful=False))
+    w.writerow(_row("runs/push", "PointPush1", 12, "bbb"))
+    w.writerow(_row("runs/goal", "PointGoal2", 13, "ccc"))
+    w.writerow(_row("runs/car", "CarGoal1", 14, "ddd"))  # re-measured: replaces the first
+  out = scene_fidelity.write_markdown(path)
+  assert out == str(tmp_path / "table.md")
+  body = [l for l in open(out).read().splitlines() if l.startswith("| ") and "runs/" in l]
+  assert [l.split(" | ")[0] for l in body] == ["| PointGoal2", "| PointPush1", "| CarGoal1"]
+  car = body[2]
+  assert "/ 14.0 ± 1.0" in car and "(ddd)" in car and "| yes |" in car and "aaa" not in car
+  # The reward gap and its standard error: 2.0 - 1.5 = +0.50, hypot(0.3, 0.4) = 0.50.
+  assert "+0.50 (0.50), +33 %" in body[0]
