@@ -330,3 +330,13 @@ def test_estimates_time_each_algorithm_like_its_family():
   est = {c.algo.label: sw.estimate_s(c) for c in sw.cells(s, envs=["PointButton2"])}
   assert est["cpo"] == pytest.approx(est["trpo-lag"])  # CPO steps like TRPO
   assert est["ppo-lag"] < est["guided-lagrangian"] < est["sac-lag"]
+
+
+def test_estimates_slow_the_env_bound_families_by_robot_not_the_learner_bound_ones():
+  s = sw.load(os.path.join(REPO, "experiments", "main.toml"))
+  est = {(c.env, c.algo.label): sw.estimate_s(c) - sw.COMPILE_S[c.algo.name.split("-")[0]]
+         for c in sw.cells(s, envs=["PointGoal2", "CarGoal2", "DoggoGoal2"])}
+  assert est[("CarGoal2", "ppo")] == pytest.approx(2 * est[("PointGoal2", "ppo")])
+  sg = next(label for _, label in est if label.startswith("sgawp"))
+  assert est[("CarGoal2", sg)] == pytest.approx(est[("PointGoal2", sg)] / 0.95)
+  assert est[("DoggoGoal2", sg)] == pytest.approx(est[("PointGoal2", sg)] / 0.95)

@@ -314,6 +314,12 @@ RATES = {"sgawp": 1500.0, "sac": 2000.0, "ddpg": 2200.0, "ppo": 20000.0, "trpo":
 """Env-steps/s of 3 seeds on the 2-core CPU per family; the off-policy ones at 2 updates
 per 32 env steps, scaled by a config's own updates per env step."""
 ROBOT_FACTOR = {"Point": 1.0, "Car": 0.5, "Doggo": 0.15}
+"""Rate of each robot relative to Point for the on-policy families (env-bound: held-out
+PPO-Lag, CarGoal2 909 s against PointPush2 484 s for 3 seeds x 1e6)."""
+OFF_POLICY_ROBOT_FACTOR = {"Point": 1.0, "Car": 0.95, "Doggo": 0.95}
+"""The same for SGAWP, SAC and DDPG, which the learner bounds on a CPU: held-out
+`guided-lagrangian`, CarGoal2 1,476 s against PointPush2 1,433 s; `paper` on DoggoGoal2,
+3 seeds, 1,760-1,805 env-steps/s against ~1,700 on Point."""
 FAMILY = {"td3": "ddpg", "cpo": "trpo", "pcpo": "trpo", "focops": "ppo", "cup": "ppo"}
 """Algorithms timed like another family's (same rollout and update shapes)."""
 COMPILE_S = {"sgawp": 60.0, "sac": 40.0, "ddpg": 40.0, "ppo": 30.0, "trpo": 40.0}
@@ -325,7 +331,8 @@ def estimate_s(cell: Cell) -> float:
   base = cell.algo.name.split("-")[0]
   fam = FAMILY.get(base, base)
   robot = next((r for r in ROBOT_FACTOR if cell.env.startswith(r)), "Point")
-  rate = RATES.get(fam, 1500.0) * ROBOT_FACTOR[robot] * min(1.0, cell.run.seeds / 3) ** 0.3
+  factor = (OFF_POLICY_ROBOT_FACTOR if fam in ("sgawp", "sac", "ddpg") else ROBOT_FACTOR)[robot]
+  rate = RATES.get(fam, 1500.0) * factor * min(1.0, cell.run.seeds / 3) ** 0.3
   cfg = cell.config
   if fam in ("sac", "ddpg") and hasattr(cfg, "updates_per_iter"):
     rate *= (2 / 32) / (cfg.updates_per_iter / cfg.num_envs)
