@@ -100,13 +100,13 @@ def write_markdown(table_csv: str) -> str:
            "ER gap (s.e.), % | ESC gap (s.e.) | faithful | run |", "|" + "---|" * 9]
   for r in sorted(rows.values(), key=order):
     f = lambda k: float(r[k])
+    er_gap_se = math.hypot(f("er_default_se"), f("er_original_se"))
     lines.append(
         f"| {r['env']} | {r['name']}, step {r['step']} | {r['seeds']} x {r['episodes']} | "
         f"{f('er_default'):.2f} ± {f('er_default_se'):.2f} / {f('esc_default'):.1f} ± "
         f"{f('esc_default_se'):.1f} | {f('er_original'):.2f} ± {f('er_original_se'):.2f} / "
         f"{f('esc_original'):.1f} ± {f('esc_original_se'):.1f} | "
-        f"{f('er_default') - f('er_original'):+.2f} ({math.hypot(f('er_default_se'), f('er_original_se')):.2f}), "
-        f"{f('er_gap_pct'):+.0f} % | "
+        f"{f('er_default') - f('er_original'):+.2f} ({er_gap_se:.2f}), {f('er_gap_pct'):+.0f} % | "
         f"{f('esc_gap_pct'):+.0f} % ({f('esc_gap_se'):.1f}) | "
         f"{'yes' if r['faithful'] == 'True' else '**no**'} | `{r['run']}` ({r['code']}) |")
   out = os.path.join(os.path.dirname(table_csv), "table.md")

@@ -84,7 +84,8 @@ def test_step_batch_matches_vmapped_step(setup):
     np.testing.assert_allclose(a.data.qpos[:, :2], b.data.qpos[:, :2], atol=1e-3)
     # The reward is the change in goal distance: the robots' gap (the Car's grows to
     # ~3e-4 m after five steps of vase bumps).
-    np.testing.assert_allclose(a.reward, b.reward, atol=1e-4 if vase_steps == STEPS else 1e-3)
+    np.testing.assert_allclose(a.reward, b.reward,
+                               atol=1e-4 if env.cfg.robot == "Point" else 1e-3)
     np.testing.assert_array_equal(a.cost, b.cost)
     if t < vase_steps:
       np.testing.assert_allclose(a.info["vase_qpos"][..., :2], b.info["vase_qpos"][..., :2],
