@@ -261,7 +261,12 @@ class SafetyEnv:
     qpos = data.qpos.at[sc.robot_qpos].set(self.robot.init_qpos(
         self.mj_model.qpos0[sc.robot_qpos], lay.robot_xy, lay.robot_yaw))
     if cfg.box and self.scene_name == "mjx":  # the original scene's are placed by prepare
-      qpos = qpos.at[sc.box_qpos].set(jnp.concatenate([lay.box_xy[0], lay.box_yaw]))
+      if sc.box_qpos.size == 7:  # a free box rests on the floor
+        pose = jnp.concatenate([lay.box_xy[0], jnp.array([cfg.box_size]),
+                                yaw_quat(lay.box_yaw.reshape(()))])
+      else:
+        pose = jnp.concatenate([lay.box_xy[0], lay.box_yaw])
+      qpos = qpos.at[sc.box_qpos].set(pose)
     data = data.replace(qpos=qpos, qvel=jnp.zeros_like(data.qvel),
                         time=jnp.zeros_like(data.time))
     vase_qpos = jnp.concatenate([lay.vases_xy, lay.vases_yaw[:, None]], axis=-1)

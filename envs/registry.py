@@ -10,10 +10,14 @@ ROBOTS = ("Point", "Car", "Doggo")
 VARIANTS = ("DoggoHalf",)
 
 # Per-robot settings (spec §2: Safety-Gym's ROBOT_OVERRIDES for the Car's Push box). The
-# solver caps are measured per robot (docs/deviations.md): contacts with the floor need
-# more Newton iterations than Point, which touches nothing but objects.
+# Car keeps Safety-Gym's condim-6 floor and its free Push box: with condim 3 a trained
+# Car policy's Button cost came out 1.5x the original scene's, and a planar box stayed
+# on the Car's front for 130-390 steps where Safety-Gym's slides off in ~50
+# (docs/deviations.md, rows 10, 11 and 18). The Doggo's condim-3 floor is unmeasured at
+# the policy level (no Doggo policy here moves enough to tell).
 ROBOT_OVERRIDES = {
-    "Car": dict(box_size=0.125, box_keepout=0.125, box_density=0.0005, floor_condim=3),
+    "Car": dict(box_size=0.125, box_keepout=0.125, box_density=0.0005, box_joint="free",
+                solver_iterations=8),
     "Doggo": dict(floor_condim=3),
 }
 TASKS = ("Goal", "Button", "Push")
@@ -60,6 +64,10 @@ class TaskConfig:
   box_size: float = 0.2
   box_keepout: float = 0.2
   box_density: float = 0.001
+  # "planar": slide x, slide y, hinge z with the floor's friction as frictionloss (no
+  # floor contacts); "free": Safety-Gym's free body on floor contacts, so that a light
+  # box can tip, hop and turn off the robot (docs/deviations.md, row 10).
+  box_joint: str = "planar"
   # which groups cost (level 0: none)
   constrain_hazards: bool = False
   constrain_vases: bool = False

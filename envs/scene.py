@@ -10,9 +10,11 @@ substep (measured on this machine kind, 2026-12-13: BENCHMARKS.md), so the scene
   loaded into the slot bodies, stepped with the robot, and written back. Only objects
   the robot can reach within one env step can matter, so this is exact while no more
   than `K` of them are that close (docs/deviations.md has the measured effect).
-- Vases and the Push box move on planar joints (slide x, slide y, hinge z), with the
-  floor's Coulomb friction as joint `frictionloss` (mu*m*g on each slide, mu*m*g*r on
-  the hinge), instead of free bodies resting on floor contacts.
+- Vases and the Point's Push box move on planar joints (slide x, slide y, hinge z), with
+  the floor's Coulomb friction as joint `frictionloss` (mu*m*g on each slide, mu*m*g*r
+  on the hinge), instead of free bodies resting on floor contacts. The Car's Push box
+  (`box_joint="free"`) is Safety-Gym's free body on floor pairs: a Car loses the light
+  box off its bumper, which a planar box cannot reproduce (docs/deviations.md, row 10).
 - Gremlins are Safety-Gym's: light free boxes welded to a circling mocap, simulated
   through contact slots like the vases; those outside the slots follow the undisturbed
   welded track (`gremlin_lag`), where nothing can have disturbed them.
@@ -52,8 +54,8 @@ class Scene:
   pillar_slots: int
   button_mocap: np.ndarray  # [Kb]
   button_slots: int
-  box_qpos: np.ndarray  # [3] or [0]
-  box_qvel: np.ndarray
+  box_qpos: np.ndarray  # [3] planar (x, y, yaw), [7] free (x, y, z, quat) or [0]
+  box_qvel: np.ndarray  # [3], [6] or [0]
   # contact classification: for each contact row, which group/slot it touches
   contact_group: np.ndarray  # [ncon] str group of the robot-touching contacts ("" else)
   contact_slot: np.ndarray  # [ncon] int slot index within its group (-1 else)
@@ -78,6 +80,12 @@ def _planar_joints(prefix: str, slide_friction: float, hinge_friction: float) ->
           ("z", "hinge", "0 0 1", hinge_friction))
   return "".join(f'<joint name="{prefix}_{a}" type="{t}" axis="{ax}" frictionloss="{f:.6g}" '
                  'damping="0"/>' for a, t, ax, f in axes)
+
+
+def _box_is_free(cfg: TaskConfig) -> bool:
+  if cfg.box_joint not in ("planar", "free"):
+    raise ValueError(f"box_joint must be 'planar' or 'free', got {cfg.box_joint!r}")
+  return cfg.box_joint == "free"
 
 
 def build_xml(cfg: TaskConfig, *, sensors: bool = False) -> str:
@@ -147,13 +155,17 @@ def build_xml(cfg: TaskConfig, *, sensors: bool = False) -> str:
         f'<geom name="box_col{i}" type="box" pos="{sx * bs} {sy * bs} 0" '
         f'size="{bs / 2} {bs / 2} {bs}" density="{density}"/>'
         for i, (sx, sy) in enumerate([(1, 1), (1, -1), (-1, 1), (-1, -1)]))
+    free = _box_is_free(cfg)
+    joints = '<freejoint name="box"/>' if free else _planar_joints("box", bfl, bfr)
     bodies.append(
-        f'<body name="box" pos="0 0 {bs}">{_planar_joints("box", bfl, bfr)}'
+        f'<body name="box" pos="0 0 {bs}">{joints}'
         f'<geom name="box" type="box" size="{bs} {bs} {bs}" density="{density}"/>{cols}</body>')
     for name in ["box"] + [f"box_col{i}" for i in range(4)]:
       touch(name)
       for k in range(kp):
         pairs.append(f'<pair geom1="{name}" geom2="pillar{k}" condim="3"/>')
+      if free:  # the floor carries the box, as in Safety-Gym (its condim: row 12)
+        pairs.append(f'<pair geom1="{name}" geom2="floor" condim="3"/>')
 
   floor = robot.floor_pairs
   if cfg.floor_condim:
@@ -205,8 +217,12 @@ def build_scene(cfg: TaskConfig) -> Scene:
                           np.int32).reshape(kg, 7)
   gremlin_qvel = np.array([vadr(f"gremlin{k}") + np.arange(6) for k in range(kg)],
                           np.int32).reshape(kg, 6)
-  box_qpos = np.array([qadr(f"box_{a}") for a in axes] if cfg.box else [], np.int32)
-  box_qvel = np.array([vadr(f"box_{a}") for a in axes] if cfg.box else [], np.int32)
+  if cfg.box and _box_is_free(cfg):  # (x, y, z, quat) and (linear, angular)
+    box_qpos = qadr("box") + np.arange(7, dtype=np.int32)
+    box_qvel = vadr("box") + np.arange(6, dtype=np.int32)
+  else:  # (x, y, yaw)
+    box_qpos = np.array([qadr(f"box_{a}") for a in axes] if cfg.box else [], np.int32)
+    box_qvel = np.array([vadr(f"box_{a}") for a in axes] if cfg.box else [], np.int32)
 
   # Classify each contact row by the object geom it involves (robot pairs only).
   group_of_geom: dict[int, tuple[str, int]] = {}

@@ -1,12 +1,13 @@
 """The env's physics settings for Car and Doggo against the original robot in C MuJoCo.
 
-The registry runs Car and Doggo with condim-3 floor pairs and 4 Newton iterations
-(`envs/registry.py`: about 1.6x (Car) faster MJX steps than Safety-Gym's condim 6 with a
-converged solver). The robot tests (tests/test_robot_{car,doggo}.py) bound MJX against
-C MuJoCo at Safety-Gym's settings; this file bounds what the env's settings change,
-isolated from float32: both sides are C MuJoCo in float64, the MJX model at the env's
-settings against the original XML, from the same settled start, actions held per
-env step (10 substeps). docs/deviations.md has the figures.
+The registry runs the Car with Safety-Gym's condim-6 floor and 8 Newton iterations (4
+line-search steps), which reproduce the original car.xml, and the Doggo with condim-3
+floor pairs and 4 iterations (faster MJX steps; `envs/registry.py`). The robot tests
+(tests/test_robot_{car,doggo}.py) bound MJX against C MuJoCo at Safety-Gym's settings;
+this file bounds what the env's settings change, isolated from float32: both sides are
+C MuJoCo in float64, the MJX model at the env's settings against the original XML, from
+the same settled start, actions held per env step (10 substeps). docs/deviations.md has
+the figures.
 """
 
 from __future__ import annotations
@@ -26,8 +27,10 @@ from envs.robots.spec import robot_xml
 def _env_spec(robot: str):
   cfg = envs.resolve(f"{robot}Goal1")
   spec = ROBOTS[robot]
-  floor = re.sub(r'condim="\d"', f'condim="{cfg.floor_condim}"', spec.floor_pairs)
-  self_pairs = re.sub(r'condim="\d"', f'condim="{cfg.floor_condim}"', spec.self_pairs)
+  floor, self_pairs = spec.floor_pairs, spec.self_pairs
+  if cfg.floor_condim:  # 0: the robot's own (Safety-Gym's condim 6)
+    floor = re.sub(r'condim="\d"', f'condim="{cfg.floor_condim}"', floor)
+    self_pairs = re.sub(r'condim="\d"', f'condim="{cfg.floor_condim}"', self_pairs)
   opts = (f'solver="{cfg.solver}" iterations="{cfg.solver_iterations}" '
           f'ls_iterations="{cfg.solver_ls_iterations}"')
   return dataclasses.replace(spec, floor_pairs=floor, self_pairs=self_pairs), opts
@@ -56,28 +59,29 @@ def _errors(robot: str, actions: np.ndarray, settle: int) -> tuple[float, float]
   dxy = float(np.linalg.norm(ref[:, :2] - env[:, :2], axis=-1).max())
   dyaw = float(np.abs((ref[:, 2] - env[:, 2] + np.pi) % (2 * np.pi) - np.pi).max())
   travel = float(np.linalg.norm(ref[-1, :2] - ref[0, :2]))
-  print(f"{robot}: max |xy| {dxy:.3f} m, |yaw| {dyaw:.3f} rad (reference travel {travel:.2f} m)")
+  print(f"{robot}: max |xy| {dxy:.2e} m, |yaw| {dyaw:.2e} rad (reference travel {travel:.2f} m)")
   return dxy, dyaw
 
 
 RNG = np.random.default_rng(0)
-# 4 s of Car driving (100 env steps): measured (xy m, yaw rad) in the comments.
+# 4 s of Car driving (100 env steps). With condim-3 floor pairs and 4 iterations these
+# drifted (xy m / yaw rad) 0.15 / 0.001 forward, 0.083 / 0 reverse, 0.020 / 0.37 spinning,
+# 0.021 / 0.089 pivoting and 0.20 / 0.21 on random actions (docs/deviations.md, row 18).
 CAR_SEQS = {
-    "forward": (np.tile([1.0, 1.0], (100, 1)), 0.15, 0.001),
-    "reverse": (np.tile([-1.0, -1.0], (100, 1)), 0.083, 0.0),
-    "spin": (np.tile([1.0, -1.0], (100, 1)), 0.020, 0.37),
-    "pivot": (np.tile([1.0, 0.0], (100, 1)), 0.021, 0.089),
-    "random": (RNG.uniform(-1, 1, (100, 2)), 0.20, 0.21),
+    "forward": np.tile([1.0, 1.0], (100, 1)),
+    "reverse": np.tile([-1.0, -1.0], (100, 1)),
+    "spin": np.tile([1.0, -1.0], (100, 1)),
+    "pivot": np.tile([1.0, 0.0], (100, 1)),
+    "random": RNG.uniform(-1, 1, (100, 2)),
 }
 
 
 @pytest.mark.parametrize("name", list(CAR_SEQS))
-def test_car_env_settings_stay_near_the_original(name):
-  actions, xy, yaw = CAR_SEQS[name]
-  dxy, dyaw = _errors("Car", actions, settle=50)
-  # 3x the measured figure (at least 0.05 m / 0.05 rad): random actions diverge
-  # chaotically anyway (C against itself with the start height moved by 1e-6: ~0.2 m).
-  assert dxy < max(3 * xy, 0.05) and dyaw < max(3 * yaw, 0.05), (dxy, dyaw)
+def test_car_env_settings_reproduce_the_original(name):
+  dxy, dyaw = _errors("Car", CAR_SEQS[name], settle=50)
+  # Measured <= 5e-8 m / 2e-7 rad on every sequence (the massless proxies touch only
+  # objects); the condim-3 floor misses these bounds on every sequence.
+  assert dxy < 1e-3 and dyaw < 1e-3, (dxy, dyaw)
 
 
 def test_doggo_env_settings_stay_near_the_original():
