@@ -51,8 +51,11 @@ def test_paper_preset_is_the_papers_algorithm_and_the_combos_build_on_it():
   assert u.updates_per_iter == 16 and u.safety.guide_gate and not u.task.guide_gate
   assert dataclasses.replace(u, updates_per_iter=4, safety=a.safety) == a
   w = presets.preset("guided-lagrangian")
-  assert w.lagrange.lr == 5e-4 and dataclasses.replace(w, lagrange=u.lagrange) == u
-  assert presets.preset("guided-ar10-utd16-gate-slowlam") == w  # the earlier name
+  assert w.lagrange.lr == 5e-4 and w.lagrange.init == 0.5
+  assert dataclasses.replace(w, lagrange=u.lagrange) == u
+  slow = presets.preset("guided-ar10-utd16-gate-slowlam")  # lambda from 0, as it was run
+  assert slow.lagrange.init == 0.0 and slow == dataclasses.replace(
+      w, lagrange=dataclasses.replace(w.lagrange, init=0.0))
   assert w.curiosity.scale == 0.01  # per transition of 10 env steps, as it was measured
   assert list(presets.PRESETS) == ["paper", "guided-lagrangian"]  # the others unlisted
   with pytest.raises(ValueError, match="unknown preset"):

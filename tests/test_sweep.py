@@ -289,6 +289,7 @@ def test_method_ablation_file_reproduces_the_earlier_presets_and_the_sweep_limit
                                   "guided-ar10-utd16-gate"])
   for k in named:
     assert cells[k].config == presets.preset(k), k
+  assert cells["lagrange-init-0"].config == presets.preset("guided-ar10-utd16-gate-slowlam")
   assert all(c.config.lagrange.cost_limit == s.cost_limit == 20.0 for c in cells.values())
   assert cells["no-gate"].config == dataclasses.replace(
       presets.preset("guided-lagrangian"), safety=dataclasses.replace(

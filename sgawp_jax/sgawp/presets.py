@@ -9,8 +9,8 @@
 `guided-lagrangian` is `paper` plus a set of documented `SGAWPConfig` switches; the
 ablation sweep `experiments/ablation_method.toml` turns them off one at a time. The names
 of the intermediate configs on the way to it (`safe`, `guided`, `guided-ar10`,
-`guided-ar10-utd16-gate`, and `guided-ar10-utd16-gate-slowlam` for `guided-lagrangian`
-itself) still resolve, so that runs made under them reload, but are not listed.
+`guided-ar10-utd16-gate`, `guided-ar10-utd16-gate-slowlam`: `guided-lagrangian` with lambda
+starting at 0) still resolve, so that runs made under them reload, but are not listed.
 """
 
 from __future__ import annotations
@@ -111,8 +111,16 @@ def guided_lagrangian_config() -> SGAWPConfig:
     least as high as its own;
   - `action_repeat=10` (gammas `0.99 ** 10`), `updates_per_iter=16`, `lagrange.lr=5e-4`;
     the curiosity bonus stays 0.01 per transition, so 0.001 per env step: a tenth of
-    `paper`'s relative to the reward (it was tuned so; `with_action_repeat` would scale it).
+    `paper`'s relative to the reward (it was tuned so; `with_action_repeat` would scale it);
+  - `lagrange.init=0.5`: lambda starts near where it settles (0.2-0.55 on the tuning env)
+    instead of at 0, so the first episodes are not run with the cost unweighted.
   """
+  base = _slow_multiplier()
+  return dataclasses.replace(base, lagrange=dataclasses.replace(base.lagrange, init=0.5))
+
+
+def _slow_multiplier() -> SGAWPConfig:
+  """`_guided_ar10_utd16_gate()` with lambda's lr cut from 2e-3 to 5e-4; lambda from 0."""
   base = _guided_ar10_utd16_gate()
   return dataclasses.replace(base, lagrange=dataclasses.replace(base.lagrange, lr=5e-4))
 
@@ -124,7 +132,7 @@ PRESETS: dict[str, Callable[[], SGAWPConfig]] = {
 HIDDEN_PRESETS: dict[str, Callable[[], SGAWPConfig]] = {
     "safe": _lagrangian_safety, "guided": _guided, "guided-ar10": _guided_ar10,
     "guided-ar10-utd16-gate": _guided_ar10_utd16_gate,
-    "guided-ar10-utd16-gate-slowlam": guided_lagrangian_config}
+    "guided-ar10-utd16-gate-slowlam": _slow_multiplier}
 """Names of earlier configs, kept so that runs made under them reload; not listed."""
 
 
