@@ -172,6 +172,38 @@ def test_interrupted_cell_resumes_from_its_checkpoint(tiny, tmp_path, capsys):
     assert [r[k] for r in got] == pytest.approx([r[k] for r in want], rel=1e-5), k
 
 
+def test_a_cell_whose_config_changed_is_not_taken_as_done(tiny, tmp_path, capsys):
+  """A finished cell whose stored config differs from what the file now gives it (e.g. a
+  preset changed since it ran) is skipped with the differing keys named, not reported
+  done; `--rerun-changed` trains it again from scratch, not from its checkpoints."""
+  out = str(tmp_path / "tiny")
+  label = "sgawp-DDPG-SPDDPG"
+  src = os.path.join(tiny["out"], "fake:PointMass", label)
+  d = os.path.join(out, "fake:PointMass", label)
+  shutil.copytree(src, d)
+  shutil.copy(src + ".status.json", d + ".status.json")
+  args = [tiny["file"], "--out", out, "--envs", "fake:PointMass", "--algos", label,
+          "--no-reuse"]
+  sweep_run.main(args)
+  assert "skipped, done" in capsys.readouterr().out  # unchanged: done
+  with open(os.path.join(d, "config.json")) as f:
+    meta = json.load(f)
+  meta["config"]["lagrange"]["init"] = 0.25  # as if it ran under another preset
+  with open(os.path.join(d, "config.json"), "w") as f:
+    json.dump(meta, f)
+  sweep_run.main(args + ["--dry-run"])
+  assert capsys.readouterr().out.splitlines()[2].endswith("changed")
+  sweep_run.main(args)
+  cap = capsys.readouterr().out
+  assert "configs changed since it ran (config.lagrange.init)" in cap and "--rerun-changed" in cap
+  assert json.load(open(os.path.join(d, "config.json")))["config"]["lagrange"]["init"] == 0.25
+  sweep_run.main(args + ["--rerun-changed"])
+  st = sweep_run.read_status(d)
+  assert st["status"] == "done" and st["resumed"] is False, st
+  cell, = sw.cells(sw.load(tiny["file"]), envs=["fake:PointMass"], algos=[label])
+  assert sweep_run.changed_keys(cell, d) == []
+
+
 def test_identical_cell_in_a_sibling_sweep_is_copied(tiny, capsys):
   text = sweep_helpers.TINY.replace('name = "tiny"', 'name = "tiny2"').replace(
       '"fake:Nope", ', "")

@@ -9,8 +9,10 @@
 (Status and lock sit beside the run directory, not in it: a fresh start clears the run
 directory, and the lock must survive that.)
 
-Re-running skips cells whose status is `done` at the requested `total_steps`, resumes
-the others from their last checkpoint (a kill loses at most the steps since it) and
+Re-running skips cells whose status is `done` at the requested `total_steps` (and a cell
+whose stored configs differ from what the file now gives it, naming the keys, until
+`--rerun-changed` runs it again from scratch), resumes the others from their last
+checkpoint (a kill loses at most the steps since it) and
 starts the rest; a failing cell (bad config, NaN, crash) is recorded with its error and
 the sweep goes on. `--retry-failed` runs failed cells again. Machines sharing the
 results directory split the grid with `--shard i/n`; the per-cell lock (created with
@@ -202,9 +204,30 @@ def export(out: str, dest: str, cells: list[sw.Cell]) -> int:
   return n
 
 
-def _todo(c: sw.Cell, d: str, retry_failed: bool) -> str | None:
+def changed_keys(c: sw.Cell, d: str) -> list[str]:
+  """The dotted config keys in which the run stored in `d` differs from what the sweep
+  file now gives the cell (e.g. a preset changed since it ran); [] if equal or if `d`
+  holds no run."""
+  path = os.path.join(d, "config.json")
+  if not os.path.exists(path):
+    return []
+  with open(path) as f:
+    have = sw._flatten(_with_defaults(json.load(f)))  # pylint: disable=protected-access
+  want = sw._flatten(_meta(c))  # pylint: disable=protected-access
+  # A longer budget continues the same run (resumed from its last checkpoint).
+  return sorted(k for k in set(have) | set(want)
+                if have.get(k) != want.get(k) and k != "run.total_steps")
+
+
+def _todo(c: sw.Cell, d: str, retry_failed: bool, rerun_changed: bool = False) -> str | None:
   """Why the cell is skipped, or None to run it."""
   st = read_status(d)
+  diff = changed_keys(c, d)
+  if diff and not rerun_changed:
+    return (f"its configs changed since it ran ({', '.join(diff[:4])}"
+            f"{' ...' if len(diff) > 4 else ''}); --rerun-changed runs it again from scratch")
+  if diff:
+    return None
   if st and st.get("status") == "done" and st.get("total_steps") == c.run.total_steps \
       and os.path.exists(os.path.join(d, "final_eval.json")):
     return "done"
@@ -223,10 +246,11 @@ def dry_run(sweep: sw.Sweep, todo: list[sw.Cell], out: str) -> None:
   print(f"{'#':>3s}  {'cell':42s} {'seeds':>5s} {'steps/seed':>11s} {'estimate':>9s}  status")
   for c in todo:
     st = read_status(cell_dir(out, c)) or {}
+    status = "changed" if changed_keys(c, cell_dir(out, c)) else st.get("status", "pending")
     est = sw.estimate_s(c)
-    total += 0.0 if st.get("status") == "done" else est
+    total += 0.0 if status == "done" else est
     print(f"{c.index:3d}  {c.key:42s} {c.run.seeds:5d} {c.run.total_steps:11,d} "
-          f"{_fmt_s(est):>9s}  {st.get('status', 'pending')}")
+          f"{_fmt_s(est):>9s}  {status}")
   print(f"estimated wall time of what is left, one job: {_fmt_s(total)} (2-core CPU rates, "
         "sgawp_jax.sweeps.spec.RATES)")
 
@@ -245,6 +269,9 @@ def parse(argv: Sequence[str]) -> argparse.Namespace:
   p.add_argument("--shard", help="i/n: run the cells with index %% n == i")
   p.add_argument("--jobs", type=int, default=1, help="cells run side by side (subprocesses)")
   p.add_argument("--retry-failed", action="store_true")
+  p.add_argument("--rerun-changed", action="store_true", help=(
+      "run again, from scratch, the cells whose stored configs differ from what the file "
+      "now gives them (default: skip them with the differing keys named)"))
   p.add_argument("--no-reuse", action="store_true", help=(
       "run a cell even if a sibling sweep under the same root finished identical configs "
       "(default: copy that run)"))
@@ -285,7 +312,7 @@ def main(argv: Sequence[str]) -> None:
   else:
     for c in todo:
       d = cell_dir(out, c)
-      why = _todo(c, d, a.retry_failed)
+      why = _todo(c, d, a.retry_failed, a.rerun_changed)
       if why:
         print(f"[{sweep.name}] {c.key}: skipped, {why}", flush=True)
         continue
@@ -295,6 +322,8 @@ def main(argv: Sequence[str]) -> None:
       try:
         print(f"[{sweep.name}] {c.key}: {c.run.seeds} seed(s) x {c.run.total_steps:,} steps",
               flush=True)
+        if changed_keys(c, d):  # its checkpoints are another config's: never resume them
+          shutil.rmtree(d)
         src = None if a.no_reuse else find_reusable(c, out)
         st = run_cell(c, d, sweep.final_eval_episodes, progress=a.progress, reuse_from=src,
                       stall_s=a.stall_timeout)
@@ -326,7 +355,7 @@ def _run_jobs(a: argparse.Namespace, argv: Sequence[str], todo: list[sw.Cell], o
   logs = os.path.join(out, "logs")
   os.makedirs(logs, exist_ok=True)
   running: list[tuple[subprocess.Popen, Any, sw.Cell, int]] = []
-  queue = [c for c in todo if not _todo(c, cell_dir(out, c), a.retry_failed)]
+  queue = [c for c in todo if not _todo(c, cell_dir(out, c), a.retry_failed, a.rerun_changed)]
   while queue or running:
     while queue and len(running) < a.jobs:
       c = queue.pop(0)
