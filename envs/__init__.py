@@ -34,12 +34,13 @@ finally:
     _os.environ["MUJOCO_GL"] = _gl
 
 from envs.base import SafetyEnv
+from envs import registry
 from envs.registry import TaskConfig, names, resolve, with_overrides
 from envs.types import Layout, State
 from envs import wrappers
 
 
-def make(name: str, *, backend: str | None = None, scene: str = "mjx",
+def make(name: str, *, backend: str | None = None, scene: str | None = None,
          **overrides) -> SafetyEnv:
   """Builds the env `name` (e.g. `PointGoal2`, `SafetyPointGoal2-v0`).
 
@@ -48,15 +49,18 @@ def make(name: str, *, backend: str | None = None, scene: str = "mjx",
   The default is the `SGAWP_PHYSICS` environment variable if set, else `"mujoco"` when
   JAX's default device is a CPU and `"mjx"` on an accelerator. `scene` is `"mjx"` (the
   MJX scene of `envs/scene.py`, both backends) or `"original"` (Safety-Gym's own scene,
-  `backend="mujoco"` only). `overrides` replace fields of its `TaskConfig` (e.g.
+  `backend="mujoco"` only); by default `"mjx"`, except Car Button on the `"mujoco"`
+  backend (`registry.ORIGINAL_SCENE_FAMILIES`, docs/deviations.md). `overrides` replace fields of its `TaskConfig` (e.g.
   `vase_slots=0` for every vase in the physics); unknown names, fields, backends or
   scenes raise a `ValueError` listing the valid ones.
   """
   from envs import cpu_physics  # pylint: disable=g-import-not-at-top
   backend = (cpu_physics.default_backend() if backend is None
              else cpu_physics.check_choice("backend", backend, cpu_physics.BACKENDS))
-  scene = cpu_physics.check_choice("scene", scene, cpu_physics.SCENES)
-  return SafetyEnv(with_overrides(resolve(name), **overrides), backend=backend, scene=scene)
+  cfg = with_overrides(resolve(name), **overrides)
+  scene = (registry.default_scene(cfg, backend) if scene is None
+           else cpu_physics.check_choice("scene", scene, cpu_physics.SCENES))
+  return SafetyEnv(cfg, backend=backend, scene=scene)
 
 
 def to_brax(env: SafetyEnv):

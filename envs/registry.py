@@ -20,6 +20,11 @@ ROBOT_OVERRIDES = {
                 solver_iterations=8),
     "Doggo": dict(floor_condim=3),
 }
+# Task families whose default scene on the C-MuJoCo backend is Safety-Gym's own
+# (`scene="original"`): the project's scene is not faithful there at the policy level
+# (docs/deviations.md, row 11: a trained Car's Button cost 111 against 88), and the
+# original steps at ~0.7x its speed. MJX cannot step the original scene.
+ORIGINAL_SCENE_FAMILIES = (("Car", "Button"),)
 TASKS = ("Goal", "Button", "Push")
 LEVELS = (0, 1, 2)
 
@@ -192,3 +197,11 @@ def with_overrides(cfg: TaskConfig, **overrides) -> TaskConfig:
   if overrides.get("solver", "Newton") not in ("Newton", "CG"):
     raise ValueError(f"solver must be 'Newton' or 'CG', got {overrides['solver']!r}")
   return dataclasses.replace(cfg, **overrides)
+
+
+def default_scene(cfg: TaskConfig, backend: str) -> str:
+  """The scene `envs.make` builds when none is named: `"original"` for the families of
+  `ORIGINAL_SCENE_FAMILIES` on the `"mujoco"` backend, else `"mjx"`."""
+  if backend == "mujoco" and (cfg.robot, cfg.task) in ORIGINAL_SCENE_FAMILIES:
+    return "original"
+  return "mjx"

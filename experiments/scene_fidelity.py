@@ -6,8 +6,8 @@ Safety-Gym's original scene, on the same layouts.
 
 For each run directory the last checkpoint's deterministic evaluated policy ("eval": a
 baseline's policy, SGAWP's safety policy) runs `--episodes` episodes per seed with the
-same evaluation keys (so the same layouts) in `envs.make(env)` (the default scene, C
-MuJoCo) and in `envs.make(env, scene="original")`. Per scene: ER and ESC, the mean over
+same evaluation keys (so the same layouts) in the project's scene (`scene="mjx"`, the
+default of every family but Car Button; C MuJoCo) and in `scene="original"`. Per scene: ER and ESC, the mean over
 all episodes of all seeds and its standard error; then the gaps and whether they pass:
 ESC within 2 standard errors of the gap and within 15 %, ER within 10 %.
 The table is appended to (one row per run), so several runs can be measured one by one;
@@ -58,15 +58,16 @@ def measure(run_dir: str, episodes: int) -> dict:
   t0 = time.time()
   trainer, state, meta = evaluation.load_trainer(run_dir, eval_episodes=episodes)
   name, keys = trainer.run.env, trainer.eval_keys(meta["step"] + 1)
-  # The original scene's env state has other shapes, so the checkpoint is restored in the
-  # default scene and only the policy's parameters are carried over to an algorithm built
-  # the same way around the original scene.
+  # The two scenes' env states have other shapes, so the checkpoint is restored in the
+  # scene it was trained in and only the policy's parameters are carried over to the
+  # algorithm built the same way around each scene.
   spec = registry.get(meta["algo"])
   cfg = config.from_dict(spec.config_type, meta["config"])
-  original = spec.build(envs.make(name, backend="mujoco", scene="original"), cfg,
-                        episode_length=trainer.run.episode_length, eval_episodes=episodes)
+  build = lambda scene: spec.build(envs.make(name, backend="mujoco", scene=scene), cfg,
+                                   episode_length=trainer.run.episode_length,
+                                   eval_episodes=episodes)
   out = {}
-  for scene, alg in (("default", trainer.alg), ("original", original)):
+  for scene, alg in (("default", build("mjx")), ("original", build("original"))):
     ev = evaluation.final_eval(alg, state.alg, keys, episodes)  # policies read params only
     out[scene] = (_mean_se(ev["eval_episode_rewards"]), _mean_se(ev["eval_episode_costs"]))
   (er_d, er_d_se), (esc_d, esc_d_se) = out["default"]

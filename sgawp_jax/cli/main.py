@@ -83,8 +83,10 @@ def bench_env_main(argv: Sequence[str]) -> None:
                       "mjx, one for mujoco, whose thread pool uses every core)")
   p.add_argument("--backend", choices=("mjx", "mujoco"), nargs="+", default=[None],
                  help="physics backend(s) (default: SGAWP_PHYSICS, else mujoco on a CPU)")
-  p.add_argument("--scene", choices=("mjx", "original"), default="mjx",
-                 help="'original': Safety-Gym's own scene (mujoco backend only)")
+  p.add_argument("--scene", choices=("mjx", "original"), default=None,
+                 help="'mjx': the project's scene; 'original': Safety-Gym's own (mujoco "
+                      "backend only); default: the env's own (original for Car Button on "
+                      "mujoco)")
   a = p.parse_args(argv)
   import envs  # pylint: disable=g-import-not-at-top
   from envs import bench, cpu_physics  # pylint: disable=g-import-not-at-top
@@ -94,10 +96,11 @@ def bench_env_main(argv: Sequence[str]) -> None:
   for name in names:
     for backend in a.backend:
       backend = backend or cpu_physics.default_backend()
+      scene = a.scene or envs.registry.default_scene(envs.resolve(name), backend)
       for n in a.num_envs:
         res = bench.run_on_cores(name, num_envs=n, steps=a.steps, processes=a.processes,
-                                 backend=backend, scene=a.scene)
-        print(f"{name:14s} {backend:>7s} {a.scene:>8s} {n:8d} {len(res.results):5d} "
+                                 backend=backend, scene=scene)
+        print(f"{name:14s} {backend:>7s} {scene:>8s} {n:8d} {len(res.results):5d} "
               f"{res.steps_per_s:12,.0f} {res.compile_s:9.1f} {res.cores_used:5.2f}",
               flush=True)
 

@@ -42,6 +42,9 @@ class RunConfig:
   """Checkpoints kept."""
   episode_length: int | None = None
   """Override of the env's episode length (None: the env's own, 1000)."""
+  scene: str | None = None
+  """`mjx` (the project's scene), `original` (Safety-Gym's own, C-MuJoCo backend only) or
+  None: the env's default (`envs.make`: `original` for Car Button on C MuJoCo)."""
 
   def validate(self, steps_per_iter: int | None = None) -> None:
     for name in ("seeds", "total_steps", "log_every", "eval_every", "eval_episodes",
@@ -50,6 +53,8 @@ class RunConfig:
         raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
     if self.seed < 0:
       raise ValueError(f"seed must be >= 0, got {self.seed}")
+    if self.scene not in (None, "mjx", "original"):
+      raise ValueError(f"scene must be 'mjx', 'original' or None, got {self.scene!r}")
     if self.episode_length is not None and self.episode_length <= 0:
       raise ValueError(f"episode_length must be positive, got {self.episode_length}")
     for name in ("eval_every", "checkpoint_every"):

@@ -88,7 +88,7 @@ def load_trainer(run_dir: str, step: int | None = None, *, episode_len: int | No
   if not (os.path.isdir(ck_dir) and any(n.isdigit() for n in os.listdir(ck_dir))):
     # Checked before the manager is made: it would create the folder.
     raise ValueError(f"{run_dir} has no checkpoint to load (no {ck_dir}/<step>)")
-  env = env if env is not None else make_env(run.env, run.episode_length)
+  env = env if env is not None else make_env(run.env, run.episode_length, run.scene)
   alg = spec.build(env, cfg, episode_length=run.episode_length, eval_episodes=eval_episodes)
   trainer = Trainer(alg, run)
   ckpt = Checkpointer(ck_dir, run.max_to_keep, meta)

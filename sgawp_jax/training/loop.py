@@ -61,14 +61,15 @@ class TrainState:
   train_cost: jax.Array  # [S] float32 training cost of every env step so far
 
 
-def make_env(name: str, episode_length: int | None = None) -> Any:
-  """`envs.make(name)`, or a pure-JAX test env for names `fake:PointMass` / `fake:Bandit`."""
+def make_env(name: str, episode_length: int | None = None, scene: str | None = None) -> Any:
+  """`envs.make(name, scene=scene)`, or a pure-JAX test env for names `fake:PointMass` /
+  `fake:Bandit` (which have no scene)."""
   if name.startswith("fake:"):
     from envs import fake as testing  # pylint: disable=g-import-not-at-top
     kwargs = {"episode_length": episode_length} if name == "fake:PointMass" and episode_length else {}
     return testing.make_fake(name, **kwargs)
   import envs  # pylint: disable=g-import-not-at-top
-  return envs.make(name)
+  return envs.make(name, scene=scene)
 
 
 FINITE = "__finite"
@@ -316,7 +317,7 @@ def train(run: RunConfig, algo: str = "sgawp", config: Any = None, *, env: Any =
   spec = algos.get(algo)
   config = spec.default() if config is None else config
   if trainer is None:
-    env = env if env is not None else make_env(run.env, run.episode_length)
+    env = env if env is not None else make_env(run.env, run.episode_length, run.scene)
     alg = spec.build(env, config, episode_length=run.episode_length,
                      eval_episodes=run.eval_episodes)
     trainer = Trainer(alg, run, devices)

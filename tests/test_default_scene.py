@@ -1,0 +1,26 @@
+"""Which scene `envs.make` builds when none is named, and the run config's `scene`."""
+
+from __future__ import annotations
+
+import pytest
+
+import envs
+from envs import registry
+from sgawp_jax.training.config import RunConfig
+
+
+def test_car_button_defaults_to_the_original_scene_on_c_mujoco_only():
+  assert envs.make("CarButton1", backend="mujoco").scene_name == "original"
+  assert envs.make("CarButton1", backend="mujoco", scene="mjx").scene_name == "mjx"
+  for name in ("CarGoal1", "CarPush1", "PointButton1", "DoggoButton1"):
+    assert envs.make(name, backend="mujoco").scene_name == "mjx", name
+  # MJX cannot step the original scene, so the MJX backend keeps the project's scene.
+  cfg = envs.resolve("CarButton2")
+  assert registry.default_scene(cfg, "mjx") == "mjx"
+  assert registry.default_scene(cfg, "mujoco") == "original"
+
+
+def test_run_config_scene_is_checked():
+  RunConfig(scene="original").validate()
+  with pytest.raises(ValueError, match="scene must be 'mjx', 'original' or None"):
+    RunConfig(scene="orig").validate()
