@@ -44,6 +44,7 @@ def _steps_until_the_box_is_lost(**make_kwargs) -> np.ndarray:
   return lost
 
 
+@pytest.mark.slow
 def test_an_off_centre_box_slides_off_the_car_as_in_safety_gym():
   default = _steps_until_the_box_is_lost()
   original = _steps_until_the_box_is_lost(scene="original")
