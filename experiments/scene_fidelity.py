@@ -97,7 +97,7 @@ def write_markdown(table_csv: str) -> str:
     robot = next(i for i, x in enumerate(robots) if env.startswith(x))
     task = next(i for i, x in enumerate(tasks_) if x in env)
     return robot, task, env[-1], r["algo"], r["run"]
-  lines = ["| env | policy | seeds x episodes | default ER / ESC | original ER / ESC | "
+  lines = ["| env | policy | seeds x episodes | project's scene ER / ESC | original ER / ESC | "
            "ER gap (s.e.), % | ESC gap (s.e.) | faithful | run |", "|" + "---|" * 9]
   for r in sorted(rows.values(), key=order):
     f = lambda k: float(r[k])
@@ -112,7 +112,8 @@ def write_markdown(table_csv: str) -> str:
         f"{'yes' if r['faithful'] == 'True' else '**no**'} | `{r['run']}` ({r['code']}) |")
   out = os.path.join(os.path.dirname(table_csv), "table.md")
   head = ("Policy-level fidelity (`experiments/scene_fidelity.py`): each run's deterministic "
-          "policy on the same layouts in the default scene and in Safety-Gym's; the latest "
+          "policy on the same layouts in the project's scene (`scene=\"mjx\"`) and in "
+          "Safety-Gym's; the latest "
           "measurement of each run (earlier ones stay in table.csv). Faithful: ESC within 2 "
           "s.e. of the gap and within 15 %, ER within 10 %.\n\n")
   with open(out, "w") as fh:
