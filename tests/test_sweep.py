@@ -74,10 +74,34 @@ def test_load_errors_name_the_problem(tmp_path):
       "duplicate": ("[sweep]\nenvs=['e']\n[[algo]]\nname='sac'\n[[algo]]\nname='sac'\n",
                     "duplicate algo labels"),
   }
+  base = "[sweep]\nenvs=['e']\n[[algo]]\nlabel='p'\nname='ppo'\n[published]\n"
+  bad.update({
+      "no source": (base + "e.p={reward=[1.0], cost=[2.0]}\n", "needs a `source`"),
+      "published env": (base + "source='s'\nf.p={reward=[1.0], cost=[2.0]}\n",
+                        "'f' is not one of the sweep's envs"),
+      "published label": (base + "source='s'\ne.q={reward=[1.0], cost=[2.0]}\n",
+                          "not an algo label"),
+      "published figure": (base + "source='s'\ne.p={reward=[1.0, -1.0], cost=[2.0]}\n",
+                           r"must be \[mean\] or \[mean, std\]"),
+      "published compare": (base + "source='s'\ne.p={reward=[1.0], cost=[2.0], "
+                            "compare='best'}\n", "compare 'best' must be one of"),
+  })
   for what, (text, msg) in bad.items():
     path = sweep_helpers.write_file(str(tmp_path), text, f"{what.replace(' ', '_')}.toml")
     with pytest.raises(ValueError, match=msg):
       sw.load(path)
+
+
+def test_reference_file_carries_the_published_figures_into_the_manifest(tmp_path):
+  ref = sw.load(os.path.join(REPO, "experiments", "reference.toml"))
+  rows = ref.published["rows"]
+  assert ref.published["compare"] == "last" and "OmniSafe" in ref.published["source"]
+  assert rows["PointGoal1"]["ppo-lag"] == {"reward": [12.96, 6.95], "cost": [25.80, 34.99]}
+  assert rows["PointGoal1"]["sac-lag"]["compare"] == "final"
+  # every cell of the grid has a published row, and the manifest carries them to `table`
+  assert {c.key for c in sw.cells(ref)} == {f"{e}/{a}" for e in rows for a in rows[e]}
+  man = sweep_run.write_manifest(str(tmp_path), ref, sw.cells(ref))
+  assert man["published"] == ref.published
 
 
 def test_shards_are_disjoint_and_cover_the_grid():

@@ -71,6 +71,42 @@ def test_outputs_in_three_formats(sweep):
   assert len(rows) == 3 and {"train_cost", "final_cost_std", "best_train_cost"} <= set(rows[0])
 
 
+def test_last_training_episodes_are_the_fewest_last_chunks_holding_the_window(tmp_path, monkeypatch):
+  monkeypatch.setattr(tables, "LAST_EPISODES", 4)
+  # seed 0: chunks of 2, 3 and 2 episodes: the last two chunks (5 >= 4) -> (3*4 + 2*6) / 5;
+  # seed 1 ran 3 episodes in all (< 4): all of them -> 2.
+  d = str(tmp_path / "run")
+  _run(d, [(10, 0, 0.0, 0.0, 2), (20, 0, 4.0, 1.0, 3), (30, 0, 6.0, 2.0, 2),
+           (10, 1, 2.0, 1.0, 1), (20, 1, 2.0, 1.0, 2)], [[0.0], [0.0]])
+  v = tables.seed_values(d)
+  assert v["last_reward"] == pytest.approx([24 / 5, 2.0])
+  assert v["last_cost"] == pytest.approx([7 / 5, 1.0])
+
+
+def test_published_figures_beside_ours_and_the_spread_check(sweep):
+  man = {"cells": [{"env": "PointGoal2", "label": "a", "status": "done", "machine": "2 CPUs"},
+                   {"env": "PointGoal2", "label": "b", "status": "done"}],
+         "published": {"source": "Someone 2024", "compare": "final", "rows": {"PointGoal2": {
+             # ours final: a 4.0 / 8.0; b 0.5 / 1.0
+             "a": {"reward": [3.5, 0.5], "cost": [9.0, 1.0]},
+             "b": {"reward": [0.0, 0.4], "cost": [1.0], "compare": "train"}}}}}
+  with open(os.path.join(sweep, "manifest.json"), "w") as f:
+    json.dump(man, f)
+  recs = {r["algo"]: r for r in tables.collect(sweep)}
+  a, b = recs["a"], recs["b"]
+  assert a["within_published"] == "yes" and a["published_cost_std"] == 1.0
+  assert b["published_compare"] == "train" and b["within_published"] == ""  # no cost spread
+  man["published"]["rows"]["PointGoal2"]["a"]["reward"] = [3.0, 0.5]
+  man["published"]["rows"]["PointGoal2"]["a"]["cost"] = [9.0, 0.5]
+  assert tables.beside_published(a, man["published"])["within_published"] == "no: both"
+  man["published"]["rows"]["PointGoal2"]["a"]["cost"] = [9.0, 1.0]
+  assert tables.beside_published(a, man["published"])["within_published"] == "no: reward"
+  tables.main([sweep])
+  md = open(os.path.join(sweep, "table.md")).read()
+  assert "| 3.50 ± 0.50 | 9.00 ± 1.00 | yes (final) | 2 CPUs |" in md
+  assert "Published: Someone 2024." in md
+
+
 def test_figures_written_on_the_robot_task_grid(sweep, tmp_path):
   rows, cols, pos = plots.grid(["PointGoal2", "CarPush2", "PointButton2"])
   assert (rows, cols) == (2, 3) and pos["CarPush2"] == (1, 2) and pos["PointButton2"] == (0, 1)

@@ -115,7 +115,7 @@ def run_cell(cell: sw.Cell, d: str, final_episodes: int, *, progress: bool = Fal
   prev = read_status(d) or {}
   base = dict(cell=cell.key, env=cell.env, label=cell.algo.label, algo=cell.algo.name,
               seeds=cell.run.seeds, total_steps=cell.run.total_steps,
-              host=socket.gethostname(), started=time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+              host=socket.gethostname(), machine=rundir.machine(), started=time.strftime("%Y-%m-%dT%H:%M:%S%z"),
               code=rundir.code_version(), attempt=prev.get("attempt", 0) + 1,
               previous_wall_s=prev.get("wall_s", 0.0) + prev.get("previous_wall_s", 0.0)
               if prev.get("status") != "done" else 0.0)
@@ -175,9 +175,12 @@ def write_manifest(out: str, sweep: sw.Sweep, all_cells: list[sw.Cell]) -> dict[
     rows.append({"cell": c.key, "env": c.env, "label": c.algo.label, "algo": c.algo.name,
                  "index": c.index, "seeds": c.run.seeds, "total_steps": c.run.total_steps,
                  **{k: st.get(k) for k in ("status", "attempt", "wall_s", "previous_wall_s",
-                                           "error", "host", "finished", "code")}})
+                                           "error", "host", "machine", "finished",
+                                           "code")}})
   man = {"sweep": sweep.name, "file": sweep.path, "description": sweep.description,
          "cost_limit": sweep.cost_limit, "cells": rows}
+  if sweep.published:
+    man["published"] = sweep.published
   os.makedirs(out, exist_ok=True)
   rundir.atomic_write(os.path.join(out, "manifest.json"), json.dumps(man, indent=2) + "\n")
   return man

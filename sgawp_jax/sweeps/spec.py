@@ -21,6 +21,11 @@
     run = { eval_episodes = 10 }       # RunConfig overrides of this entry
     envs = ["PointGoal2"]              # optional: the sweep's envs this entry runs on
 
+    [published]                        # optional: another source's figures per cell, set
+    source = "OmniSafe 0.5.0 ..."      # beside ours by `sgawp table` (mean, std over seeds)
+    compare = "last"                   # ours beside them: "final", "train" or "last"
+    PointGoal2.ppo-lag = { reward = [1.98, 0.5], cost = [41.2, 9.0] }
+
 `[sweep] cost_limit` is the one cost limit of the grid: it is every cell's
 `lagrange.cost_limit` (the multiplier's, the shield's and the budget's) and the dashed
 line of the cost plots; an entry may not set another.
@@ -89,6 +94,9 @@ class Sweep:
   path: str = ""
   cost_limit: float | None = None
   """Every cell's `lagrange.cost_limit`, and the line drawn on the cost curves."""
+  published: dict[str, Any] | None = None
+  """`{"source", "compare", "rows": {env: {label: {"reward": [mean, std?], "cost": ...}}}}`
+  (`_published`), or None."""
 
 
 def _flatten(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
@@ -211,10 +219,10 @@ def load(path: str) -> Sweep:
       d = tomllib.load(f)
     except tomllib.TOMLDecodeError as e:
       raise ValueError(f"{path}: {e}") from e
-  unknown = set(d) - {"sweep", "budget", "algo"}
+  unknown = set(d) - {"sweep", "budget", "algo", "published"}
   if unknown:
     raise ValueError(f"{path}: unknown section(s) {sorted(unknown)}; use [sweep], "
-                     "[budget.<name>], [[algo]]")
+                     "[budget.<name>], [[algo]], [published]")
   sw = d.get("sweep", {})
   bad = set(sw) - SWEEP_KEYS
   if bad:
@@ -252,12 +260,59 @@ def load(path: str) -> Sweep:
             budget=sw.get("budget", next(iter(budgets), "")), budgets=budgets,
             algos=tuple(entries), final_eval_episodes=int(sw.get("final_eval_episodes", 20)),
             description=sw.get("description", ""), path=path,
-            cost_limit=sw.get("cost_limit"))
+            cost_limit=sw.get("cost_limit"),
+            published=_published(d["published"], path, tuple(sw["envs"]), labels)
+            if "published" in d else None)
   for e in entries:
     algo_config(e, s.cost_limit)  # fail on a bad entry now, with its label
   for b in budgets:
     _run_config(budgets[b], f"{path} [budget.{b}]")
   return s
+
+
+PUBLISHED_COMPARE = ("final", "train", "last")
+
+
+def _published(d: dict[str, Any], path: str, envs: tuple[str, ...],
+               labels: list[str]) -> dict[str, Any]:
+  """Checks a `[published]` section: `source` (who published the figures, where),
+  `compare` (which of our figures sits beside them: `final` evaluation, all `train`
+  episodes, or the `last` training episodes; `sgawp_jax.analysis.tables`) and, per env and
+  algo label, `reward` and `cost` as `[mean]` or `[mean, std]`, and optionally the row's
+  own `compare`."""
+  where = f"{path} [published]"
+  if not isinstance(d.get("source"), str) or not d["source"].strip():
+    raise ValueError(f"{where}: needs a `source` string saying whose figures these are")
+  compare = d.get("compare", "final")
+  if compare not in PUBLISHED_COMPARE:
+    raise ValueError(f"{where}: compare {compare!r} must be one of {PUBLISHED_COMPARE}")
+  rows: dict[str, dict[str, dict[str, Any]]] = {}
+  for env, per in d.items():
+    if env in ("source", "compare"):
+      continue
+    if env not in envs or not isinstance(per, dict):
+      raise ValueError(f"{where}: {env!r} is not one of the sweep's envs {list(envs)}")
+    for label, fig in per.items():
+      if label not in labels:
+        raise ValueError(f"{where} {env}.{label}: not an algo label of the sweep ({labels})")
+      if not isinstance(fig, dict) or not {"reward", "cost"} <= set(fig) <= {
+          "reward", "cost", "compare"}:
+        raise ValueError(f"{where} {env}.{label}: needs `reward` and `cost` (and optionally "
+                         "`compare`)")
+      if fig.get("compare", compare) not in PUBLISHED_COMPARE:
+        raise ValueError(f"{where} {env}.{label}: compare {fig['compare']!r} must be one of "
+                         f"{PUBLISHED_COMPARE}")
+      row: dict[str, Any] = {"compare": fig["compare"]} if "compare" in fig else {}
+      for k in ("reward", "cost"):
+        v = fig[k]
+        ok = isinstance(v, list) and len(v) in (1, 2) and all(
+            isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+            for x in v) and (len(v) == 1 or v[1] >= 0)
+        if not ok:
+          raise ValueError(f"{where} {env}.{label}.{k}: {v!r} must be [mean] or [mean, std]")
+        row[k] = [float(x) for x in v]
+      rows.setdefault(env, {})[label] = row
+  return {"source": d["source"].strip(), "compare": compare, "rows": rows}
 
 
 def cells(sweep: Sweep, *, budget: str | None = None, total_steps: int | None = None,

@@ -94,6 +94,18 @@ def config_diff(stored: dict[str, Any], requested: dict[str, Any],
   return _diff(free(stored), free(requested), "", defaults)
 
 
+def machine() -> str:
+  """What ran a run, for tables: CPU count and architecture, and the accelerator when JAX
+  runs on one (e.g. `2 CPUs x86_64` or `16 CPUs x86_64, 1 x NVIDIA H100`)."""
+  import platform  # pylint: disable=g-import-not-at-top
+  import jax  # pylint: disable=g-import-not-at-top
+  desc = f"{os.cpu_count() or 1} CPUs {platform.machine()}"
+  devs = jax.devices()
+  if devs and devs[0].platform != "cpu":
+    desc += f", {len(devs)} x {devs[0].device_kind}"
+  return desc
+
+
 def code_version(root: str | None = None) -> str:
   """The project's commit (`<hash>`, `<hash>+dirty` with uncommitted changes, or `unknown`
   outside a git checkout): the configs' defaults move with the code, so a run records it.
