@@ -287,3 +287,56 @@ def test_resume_accepts_a_field_added_since_at_its_default(tmp_path):
     rundir.prepare(str(out), bad, resume=True, overwrite=False, defaults=defaults)
   with pytest.raises(ValueError, match="config.new"):  # without defaults: as before
     rundir.prepare(str(out), want, resume=True, overwrite=False)
+
+
+@pytest.mark.parametrize("algo", ["ppo-lag", "sgawp"])
+def test_host_driven_chunks_equal_the_while_loop(algo, tmp_path):
+  """The same run with its chunks' iterations in a `lax.while_loop` and dispatched from
+  the host: the same rows and parameters (within float reassociation), resume included."""
+  if algo == "sgawp":
+    run, cfg = tiny(total_steps=480)
+    env = PointMassEnv(40)
+  else:
+    spec = algos.get(algo)
+    cfg = dataclasses.replace(spec.default(), num_envs=8, unroll_length=5, hidden=(16, 16),
+                              stagger_groups=2, value_epochs=2, value_minibatches=2)
+    run = RunConfig(env="fake:PointMass", seeds=2, episode_length=20, log_every=80,
+                    eval_every=160, checkpoint_every=80, eval_episodes=2, total_steps=320)
+    env = PointMassEnv(20)
+  spec = algos.get(algo)
+  alg = lambda: spec.build(env, cfg, episode_length=run.episode_length, eval_episodes=2)
+  rows = {}
+  for host in (False, True):
+    tr = loop.Trainer(alg(), run, host_loop=host)
+    assert tr.host_loop is host
+    rows[host] = loop.train(run, algo, cfg, trainer=tr, out=str(tmp_path / f"h{host}"),
+                            progress=False)
+  assert len(rows[True]) == len(rows[False]) > 2
+  for a, b in zip(strip(rows[False]), strip(rows[True])):
+    assert a.keys() == b.keys()
+    for k in a:
+      if isinstance(a[k], float):
+        np.testing.assert_allclose(b[k], a[k], rtol=1e-4, atol=1e-5, err_msg=k)
+      else:
+        assert a[k] == b[k], k
+  # Resumed halfway on the host-driven path: the uninterrupted rows again.
+  tr = loop.Trainer(alg(), run, host_loop=True)
+  half = dataclasses.replace(run, total_steps=run.total_steps // 2)
+  loop.train(half, algo, cfg, trainer=tr, out=str(tmp_path / "r"), progress=False)
+  rest = loop.train(run, algo, cfg, trainer=tr, out=str(tmp_path / "r"), resume=True,
+                    progress=False)
+  np.testing.assert_equal(strip(rest)[-1], strip(rows[True])[-1])
+
+
+def test_long_iterations_are_driven_from_the_host():
+  spec = algos.get("ppo")
+  env = PointMassEnv(20)
+  run = RunConfig(env="fake:PointMass", seeds=1, episode_length=20, log_every=1000,
+                  eval_every=1000, checkpoint_every=1000, total_steps=2000)
+  for unroll, host in ((125, True), (100, False)):  # 8 envs: 1,000 and 800 steps
+    cfg = dataclasses.replace(spec.default(), num_envs=8, unroll_length=unroll,
+                              hidden=(8,), stagger_groups=1, value_minibatches=2)
+    r = dataclasses.replace(run, log_every=8 * unroll, eval_every=8 * unroll,
+                            checkpoint_every=8 * unroll, total_steps=16 * unroll)
+    tr = loop.Trainer(spec.build(env, cfg, episode_length=20, eval_episodes=1), r)
+    assert tr.spi == 8 * unroll and tr.host_loop is host
