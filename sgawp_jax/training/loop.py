@@ -3,13 +3,12 @@
     rows = train(RunConfig(env="PointGoal2", seeds=3), "ppo-lag", out="runs/x")
 
 The algorithm supplies pure pieces (`sgawp_jax.training.algorithm`); this module compiles them
-into a few programs and drives them from a short host loop:
+into four programs and drives them from a short host loop:
 
 - `init`: the state of S seeds (`TrainState`, leaves `[S, ...]` below `alg`);
 - `warmup`: the algorithm's `warmup_iters` iterations (random actions, no learning);
-- `chunk(state, n)`: n iterations, returning only the row's scalars `[S]`; one compile
-  serves every chunk length. Short iterations run in a `lax.while_loop`; long ones
-  (`HOST_LOOP_MIN_STEPS`) as one compiled iteration called n times from the host;
+- `chunk(state, n)`: n iterations in a `lax.while_loop` (one compile for every chunk
+  length), returning only the row's scalars `[S]`;
 - `evaluate(state, keys)`: the algorithm's deterministic evaluation.
 
 Between chunks the host writes one row per seed, evaluates and checkpoints on the step
@@ -77,14 +76,6 @@ FINITE = "__finite"
 """The chunk row's key of the learned leaves' finiteness flags (not a metrics column)."""
 
 
-HOST_LOOP_MIN_STEPS = 1000
-"""Iterations of at least this many env steps per seed are driven from the host, one
-dispatch each, instead of a `lax.while_loop` body: on the 2-core CPU an on-policy
-iteration (16,000 steps: the rollout and PPO's or TRPO's update) runs ~1.4x faster as its
-own program, while SGAWP's 320-step iteration takes the same time either way and the
-smallest off-policy iterations would pay the dispatch."""
-
-
 def _zeros_like(tree: Any) -> Any:
   return jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), tree)
 
@@ -92,8 +83,7 @@ def _zeros_like(tree: Any) -> Any:
 class Trainer:
   """The compiled programs of one (algorithm, run) pair; `total_steps` may vary."""
 
-  def __init__(self, alg: Any, run: RunConfig, devices: int | None = None,
-               host_loop: bool | None = None):
+  def __init__(self, alg: Any, run: RunConfig, devices: int | None = None):
     check_numbers(getattr(alg, "config", None))
     run.validate(alg.steps_per_iter)
     _check_budget(run.total_steps, alg)
@@ -111,13 +101,7 @@ class Trainer:
     # The state is donated: XLA reuses the buffers (the replay ring) in place.
     self.init = jax.jit(self._init)
     self.warmup = jax.jit(self._warmup, donate_argnums=0)
-    # `host_loop`: drive a chunk's iterations from the host (None: by iteration length).
-    self.host_loop = self.spi >= HOST_LOOP_MIN_STEPS if host_loop is None else host_loop
-    self.step = jax.jit(self._step, donate_argnums=(0, 1))
-    self.finish = jax.jit(self._finish, donate_argnums=(0, 1))
-    self.zero_sums = jax.jit(self._zero_sums)
-    self.chunk = (self._host_driven(self.zero_sums, self.step, self.finish) if self.host_loop
-                  else jax.jit(self._chunk, donate_argnums=0))
+    self.chunk = jax.jit(self._chunk, donate_argnums=0)
     self.evaluate = jax.jit(self._evaluate)
     self._compiled: dict[str, tuple[Any, float]] = {}
     # Indices (in leaf order) and names of the learned leaves checked after every chunk.
@@ -131,10 +115,7 @@ class Trainer:
     if name in self._compiled:
       return self._compiled[name][0], 0.0
     t = time.time()
-    if name == "chunk" and self.host_loop:
-      exe = self._compile_host_chunk(args[0])
-    else:
-      exe = getattr(self, name).lower(*args).compile()
+    exe = getattr(self, name).lower(*args).compile()
     self._compiled[name] = (exe, time.time() - t)
     return self._compiled[name]
 
@@ -158,45 +139,15 @@ class Trainer:
     return self._place(TrainState(alg=alg, iteration=state.iteration + self.alg.warmup_iters,
                                   train_cost=cost))
 
-  def _zero_sums(self) -> Report:
-    """The chunk's running sums of the iterations' reports, zero."""
-    return _zeros_like(jax.eval_shape(lambda a: self.alg.iteration(a)[1],
-                                      self.abstract_state().alg))
-
-  def _step(self, state: TrainState, sums: Report) -> tuple[TrainState, Report]:
-    """One iteration: the algorithm's carry moves on, its report is added to `sums` (the
-    counters are left to `_finish`)."""
-    alg, rep = self.alg.iteration(state.alg)
-    return self._place(state.replace(alg=alg)), jax.tree.map(jnp.add, sums, rep)
-
   def _chunk(self, state: TrainState, n: jax.Array) -> tuple[TrainState, dict[str, jax.Array]]:
-    """`n` iterations in a `lax.while_loop`; the new state and the row's scalars, `[S]`."""
-    state, sums = jax.lax.fori_loop(0, n, lambda _, c: self._step(*c),
-                                    (state, self._zero_sums()))
-    return self._finish(state, sums, n)
+    """`n` iterations; returns the new state and the row's scalars, `[S]` each."""
+    zero = _zeros_like(jax.eval_shape(lambda a: self.alg.iteration(a)[1], state.alg))
 
-  @staticmethod
-  def _host_driven(zero: Callable[..., Any], step: Callable[..., Any],
-                   finish: Callable[..., Any]) -> Callable[..., Any]:
-    """`_chunk`'s result with the iterations dispatched one by one from the host."""
-    def chunk(state: TrainState, n: jax.Array) -> tuple[TrainState, dict[str, jax.Array]]:
-      sums = zero()
-      for _ in range(int(n)):
-        state, sums = step(state, sums)
-      return finish(state, sums, n)
-    return chunk
+    def body(_, c: tuple[Any, Report]) -> tuple[Any, Report]:
+      alg, rep = self.alg.iteration(c[0])
+      return alg, jax.tree.map(jnp.add, c[1], rep)
 
-  def _compile_host_chunk(self, state: TrainState) -> Callable[..., Any]:
-    """The host-driven chunk over AOT-compiled `zero_sums`, `step` and `finish`."""
-    sums = jax.eval_shape(self._zero_sums)
-    return self._host_driven(self.zero_sums.lower().compile(),
-                             self.step.lower(state, sums).compile(),
-                             self.finish.lower(state, sums, jnp.int32(1)).compile())
-
-  def _finish(self, state: TrainState, sums: Report,
-              n: jax.Array) -> tuple[TrainState, dict[str, jax.Array]]:
-    """The counters moved on by `n` iterations and the row's scalars from their `sums`."""
-    alg = state.alg
+    alg, sums = jax.lax.fori_loop(0, n, body, (state.alg, zero))
     state = TrainState(alg=alg, iteration=state.iteration + n,
                        train_cost=state.train_cost + sums.cost)
     er, ec = sums.episodes.means()
