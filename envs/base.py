@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import hashlib
 from typing import Any
 
 import jax
 import jax.numpy as jnp
 import mujoco
 from mujoco import mjx
+import numpy as np
 
 from envs import layout as layout_lib
 from envs import objects, scene as scene_lib, tasks
@@ -63,6 +65,25 @@ class SafetyEnv:
       self.mj_model = self.scene.mj_model
 
   # ---- public API ---------------------------------------------------------------
+
+  def fingerprint(self) -> dict[str, str]:
+    """What decides this env's dynamics and scoring, so that a run records the scene it
+    trained on: `backend`, `scene`, `model` (a hash of every MuJoCo model the physics
+    steps, in MuJoCo's binary format: geometry, contact and solver parameters) and `task`
+    (a hash of the `TaskConfig`: rewards, costs, layout, episode length). Two envs with
+    equal fingerprints step and score alike; a MuJoCo version change alters `model`."""
+    if self.backend == "mjx":
+      models = [self.mj_model, self.physics.light_mj]
+    else:
+      models = [self.physics.model] + ([self.physics.light] if self.physics.light else [])
+    h = hashlib.sha256()
+    for m in models:
+      buf = np.zeros(mujoco.mj_sizeModel(m), np.uint8)
+      mujoco.mj_saveModel(m, None, buf)
+      h.update(buf.tobytes())
+    task = hashlib.sha256(repr(self.cfg).encode()).hexdigest()[:16]
+    return {"backend": self.backend, "scene": self.scene_name,
+            "model": h.hexdigest()[:16], "task": task}
 
   @property
   def observation_size(self) -> int:

@@ -11,7 +11,9 @@ directory, and the lock must survive that.)
 
 Re-running skips cells whose status is `done` at the requested `total_steps` (and a cell
 whose stored configs differ from what the file now gives it, naming the keys, until
-`--rerun-changed` runs it again from scratch), resumes the others from their last
+`--rerun-changed` runs it again from scratch; the env's physics and task count too,
+as `env.model` / `env.task`, where the stored run recorded its env's fingerprint and
+ran on this backend), resumes the others from their last
 checkpoint (a kill loses at most the steps since it) and
 starts the rest; a failing cell (bad config, NaN, crash) is recorded with its error and
 the sweep goes on. `--retry-failed` runs failed cells again. Machines sharing the
@@ -24,6 +26,7 @@ entry (at worst the manifest lags by one cell until the next rebuild).
 from __future__ import annotations
 
 import argparse
+import functools
 import glob
 import json
 import os
@@ -70,6 +73,19 @@ def _meta(cell: sw.Cell) -> dict[str, Any]:
                                 "run": to_dict(cell.run)}))
 
 
+@functools.lru_cache(maxsize=None)
+def _fingerprint(env: str, scene: str | None) -> dict[str, str] | None:
+  """The fingerprint of the env a cell would train on here (None for test envs)."""
+  from sgawp_jax.training.loop import make_env  # pylint: disable=g-import-not-at-top
+  fp = getattr(make_env(env, None, scene), "fingerprint", None)
+  return fp() if fp is not None else None
+
+
+def _env_changes(cell: sw.Cell, stored: dict[str, Any]) -> list[str]:
+  """`rundir.env_diff` of a stored config.json against the env the cell would get now."""
+  return rundir.env_diff(stored.get("env"), _fingerprint(cell.run.env, cell.run.scene))
+
+
 def find_reusable(cell: sw.Cell, out: str) -> str | None:
   """A finished run of exactly this cell's configs in a sibling sweep (same results
   root), e.g. SGAWP DDPG-SPDDPG on PointPush2 is in `main` and in both ablations."""
@@ -83,8 +99,9 @@ def find_reusable(cell: sw.Cell, out: str) -> str | None:
     if st.get("status") != "done" or not os.path.exists(os.path.join(src, "final_eval.json")):
       continue
     with open(os.path.join(src, "config.json")) as f:
-      have = _with_defaults(json.load(f))
-    if {k: have.get(k) for k in want} == want:
+      stored = json.load(f)
+    have = _with_defaults(stored)
+    if {k: have.get(k) for k in want} == want and not _env_changes(cell, stored):
       return src
   return None
 
@@ -215,11 +232,13 @@ def changed_keys(c: sw.Cell, d: str) -> list[str]:
   if not os.path.exists(path):
     return []
   with open(path) as f:
-    have = sw._flatten(_with_defaults(json.load(f)))  # pylint: disable=protected-access
+    stored = json.load(f)
+  have = sw._flatten(_with_defaults(stored))  # pylint: disable=protected-access
   want = sw._flatten(_meta(c))  # pylint: disable=protected-access
   # A longer budget continues the same run (resumed from its last checkpoint).
-  return sorted(k for k in set(have) | set(want)
-                if have.get(k) != want.get(k) and k != "run.total_steps")
+  return sorted([k for k in set(have) | set(want)
+                 if have.get(k) != want.get(k) and k != "run.total_steps"]
+                + [k.split(" ")[0] for k in _env_changes(c, stored)])
 
 
 def _todo(c: sw.Cell, d: str, retry_failed: bool, rerun_changed: bool = False) -> str | None:
@@ -274,7 +293,8 @@ def parse(argv: Sequence[str]) -> argparse.Namespace:
   p.add_argument("--retry-failed", action="store_true")
   p.add_argument("--rerun-changed", action="store_true", help=(
       "run again, from scratch, the cells whose stored configs differ from what the file "
-      "now gives them (default: skip them with the differing keys named)"))
+      "now gives them, or whose env's physics or task changed since they ran (default: "
+      "skip them with the differing keys named)"))
   p.add_argument("--no-reuse", action="store_true", help=(
       "run a cell even if a sibling sweep under the same root finished identical configs "
       "(default: copy that run)"))

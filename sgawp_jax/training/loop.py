@@ -72,6 +72,19 @@ def make_env(name: str, episode_length: int | None = None, scene: str | None = N
   return envs.make(name, scene=scene)
 
 
+def run_meta(algo: str, name: str, config: Any, run: RunConfig, env: Any) -> dict[str, Any]:
+  """config.json's content: the algorithm, its config, the run config, the env's sizes and
+  fingerprint (`SafetyEnv.fingerprint`; test envs have none) and the code's commit."""
+  meta = {"algo": algo, "name": name, "config": to_dict(config), "run": to_dict(run),
+          "obs_size": env.observation_size if env is not None else None,
+          "action_size": env.action_size if env is not None else None,
+          "code": rundir.code_version()}
+  fingerprint = getattr(env, "fingerprint", None)
+  if fingerprint is not None:
+    meta["env"] = fingerprint()
+  return meta
+
+
 FINITE = "__finite"
 """The chunk row's key of the learned leaves' finiteness flags (not a metrics column)."""
 
@@ -234,7 +247,7 @@ def _resume(ckpt: Checkpointer, trainer: Trainer, out: str, meta: dict[str, Any]
     print(f"checkpoint at step {s} in {out} is unreadable ({why}); resuming from step "
           f"{step} instead (the unreadable one is kept as {os.path.basename(kept)})",
           file=sys.stderr)
-  stored = {k: ckpt.restored_meta.get(k) for k in ("algo", "config", "run")}
+  stored = {k: ckpt.restored_meta.get(k) for k in ("algo", "config", "run", "env")}
   diff = rundir.config_diff(stored, meta, defaults)
   if diff:
     raise ValueError(f"the checkpoint at step {step} in {out} was written by another run "
@@ -327,11 +340,9 @@ def train(run: RunConfig, algo: str = "sgawp", config: Any = None, *, env: Any =
   run.validate(trainer.spi)
   alg = trainer.alg
   _check_budget(run.total_steps, alg)
-  raw = getattr(alg, "raw_env", env)
-  meta = {"algo": algo, "name": alg.name, "config": to_dict(config), "run": to_dict(run),
-          "obs_size": raw.observation_size if raw is not None else None,
-          "action_size": raw.action_size if raw is not None else None,
-          "code": rundir.code_version()}
+  raw = next((e for e in (getattr(alg, "raw_env", None), env, getattr(alg, "env", None))
+              if e is not None), None)
+  meta = run_meta(algo, alg.name, config, run, raw)
   timing, t0 = Timing(), time.time()
   if resume_step is not None and not resume:
     raise ValueError("resume_step needs resume")

@@ -1,7 +1,8 @@
 """A run directory one can kill, resume, re-run and compare: config.json, metrics.csv,
 TensorBoard event files and orbax checkpoints.
 
-    out/config.json        the algorithm's name and config, the run config, env sizes
+    out/config.json        the algorithm's name and config, the run config, env sizes,
+                           the env's fingerprint (`SafetyEnv.fingerprint`)
     out/metrics.csv        one row per seed and log step (rewritten atomically per chunk)
     out/tb/seed_<k>/       TensorBoard events of seed k (every numeric column)
     out/checkpoints/       orbax checkpoints of the whole training state
@@ -82,16 +83,31 @@ def _diff(a: Any, b: Any, prefix: str = "", defaults: Any = None) -> list[str]:
   return []
 
 
+def env_diff(stored: dict[str, str] | None, requested: dict[str, str] | None) -> list[str]:
+  """Where the env a run trained on (`meta["env"]`, `SafetyEnv.fingerprint()`) differs
+  from the env requested now: `env.model` (the scene's physics changed) or `env.task`
+  (its rewards or costs). Compared only where both are known and on the same backend
+  and scene (a run written before fingerprints were recorded, a test env, or a run made
+  on the other backend tells nothing here)."""
+  if not stored or not requested or any(
+      stored.get(k) != requested.get(k) for k in ("backend", "scene")):
+    return []
+  return [f"env.{k} (stored {stored.get(k)!r}, requested {requested.get(k)!r})"
+          for k in ("model", "task") if stored.get(k) != requested.get(k)]
+
+
 def config_diff(stored: dict[str, Any], requested: dict[str, Any],
                 defaults: dict[str, Any] | None = None) -> list[str]:
   """The fields in which a stored run differs from a requested one, where a resume may
-  not change them: all but `run.total_steps`; the commit (`code`) and the env sizes never
+  not change them: all but `run.total_steps`, and the env's physics and task where both
+  fingerprints are known (`env_diff`); the commit (`code`) and the env sizes never
   count."""
-  skip = ("code", "obs_size", "action_size", "name")
+  skip = ("code", "obs_size", "action_size", "name", "env")
   free = lambda m: {**{k: v for k, v in m.items() if k not in skip},
                     "run": {k: v for k, v in m["run"].items() if k not in RESUME_FREE}}
   stored, requested = json.loads(json.dumps(stored)), json.loads(json.dumps(requested))
-  return _diff(free(stored), free(requested), "", defaults)
+  return (_diff(free(stored), free(requested), "", defaults)
+          + env_diff(stored.get("env"), requested.get("env")))
 
 
 def machine() -> str:
