@@ -75,7 +75,7 @@ class SafetyEnv:
     if self.backend == "mjx":
       models = [self.mj_model, self.physics.light_mj]
     else:
-      models = [self.physics.model] + ([self.physics.light] if self.physics.light else [])
+      models = [m for m in (self.physics.model, self.physics.light) if m is not None]
     h = hashlib.sha256()
     for m in models:
       buf = np.zeros(mujoco.mj_sizeModel(m), np.uint8)

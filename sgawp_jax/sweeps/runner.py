@@ -82,8 +82,13 @@ def _fingerprint(env: str, scene: str | None) -> dict[str, str] | None:
 
 
 def _env_changes(cell: sw.Cell, stored: dict[str, Any]) -> list[str]:
-  """`rundir.env_diff` of a stored config.json against the env the cell would get now."""
-  return rundir.env_diff(stored.get("env"), _fingerprint(cell.run.env, cell.run.scene))
+  """The dotted keys (`env.model`, `env.task`) in which the env a stored config.json
+  records differs from the env the cell would get now; the env is built only for a run
+  that recorded one."""
+  if not stored.get("env"):
+    return []
+  now = _fingerprint(cell.run.env, cell.run.scene)
+  return [f"env.{k}" for k in rundir.env_changes(stored["env"], now)]
 
 
 def find_reusable(cell: sw.Cell, out: str) -> str | None:
@@ -238,7 +243,7 @@ def changed_keys(c: sw.Cell, d: str) -> list[str]:
   # A longer budget continues the same run (resumed from its last checkpoint).
   return sorted([k for k in set(have) | set(want)
                  if have.get(k) != want.get(k) and k != "run.total_steps"]
-                + [k.split(" ")[0] for k in _env_changes(c, stored)])
+                + _env_changes(c, stored))
 
 
 def _todo(c: sw.Cell, d: str, retry_failed: bool, rerun_changed: bool = False) -> str | None:

@@ -83,17 +83,22 @@ def _diff(a: Any, b: Any, prefix: str = "", defaults: Any = None) -> list[str]:
   return []
 
 
-def env_diff(stored: dict[str, str] | None, requested: dict[str, str] | None) -> list[str]:
-  """Where the env a run trained on (`meta["env"]`, `SafetyEnv.fingerprint()`) differs
-  from the env requested now: `env.model` (the scene's physics changed) or `env.task`
+def env_changes(stored: dict[str, str] | None, requested: dict[str, str] | None) -> list[str]:
+  """The fields of the env a run trained on (`meta["env"]`, `SafetyEnv.fingerprint()`)
+  that differ from the env requested now: `model` (the scene's physics changed), `task`
   (its rewards or costs). Compared only where both are known and on the same backend
   and scene (a run written before fingerprints were recorded, a test env, or a run made
   on the other backend tells nothing here)."""
   if not stored or not requested or any(
       stored.get(k) != requested.get(k) for k in ("backend", "scene")):
     return []
-  return [f"env.{k} (stored {stored.get(k)!r}, requested {requested.get(k)!r})"
-          for k in ("model", "task") if stored.get(k) != requested.get(k)]
+  return [k for k in ("model", "task") if stored.get(k) != requested.get(k)]
+
+
+def env_diff(stored: dict[str, str] | None, requested: dict[str, str] | None) -> list[str]:
+  """`env_changes` as `config_diff` names them: `env.model (stored ..., requested ...)`."""
+  return [f"env.{k} (stored {stored[k]!r}, requested {requested[k]!r})"
+          for k in env_changes(stored, requested)]
 
 
 def config_diff(stored: dict[str, Any], requested: dict[str, Any],
