@@ -212,20 +212,70 @@ def test_a_cell_whose_config_changed_is_not_taken_as_done(tiny, tmp_path, capsys
   assert "skipped, done" in capsys.readouterr().out  # unchanged: done
   with open(os.path.join(d, "config.json")) as f:
     meta = json.load(f)
-  meta["config"]["lagrange"]["init"] = 0.25  # as if it ran under another preset
+  meta["config"]["updates_per_iter"] = 3  # as if it ran under another preset
   with open(os.path.join(d, "config.json"), "w") as f:
     json.dump(meta, f)
   sweep_run.main(args + ["--dry-run"])
   assert capsys.readouterr().out.splitlines()[2].endswith("changed")
   sweep_run.main(args)
   cap = capsys.readouterr().out
-  assert "configs changed since it ran (config.lagrange.init)" in cap and "--rerun-changed" in cap
-  assert json.load(open(os.path.join(d, "config.json")))["config"]["lagrange"]["init"] == 0.25
+  assert "configs changed since it ran (config.updates_per_iter)" in cap and "--rerun-changed" in cap
+  assert json.load(open(os.path.join(d, "config.json")))["config"]["updates_per_iter"] == 3
   sweep_run.main(args + ["--rerun-changed"])
   st = sweep_run.read_status(d)
   assert st["status"] == "done" and st["resumed"] is False, st
   cell, = sw.cells(sw.load(tiny["file"]), envs=["fake:PointMass"], algos=[label])
   assert sweep_run.changed_keys(cell, d) == []
+
+
+def test_sgawp_unread_fields_follow_its_switches():
+  base = SGAWPConfig()
+  shield = tuple(f"shield.{f.name}" for f in dataclasses.fields(base.shield)
+                 if f.name != "enabled")
+  assert base.unread() == ("cost_window", "lagrange") + shield + ("budget_penalty",)
+  lag = dataclasses.replace(base, safety_lagrangian=True)
+  assert lag.unread() == shield + ("budget_penalty",)
+  budget = dataclasses.replace(base, budget_in_state=True)
+  names = [f.name for f in dataclasses.fields(base.lagrange)]
+  assert names[:3] == ["cost_limit", "init", "lr"]
+  assert budget.unread() == (("cost_window",) + tuple(f"lagrange.{n}" for n in names[1:])
+                             + shield)
+  assert "lagrange.cost_limit" not in budget.unread()
+
+
+def test_a_difference_no_config_reads_does_not_make_a_cell_changed(tiny, tmp_path):
+  """`paper` has no multiplier: the sweep's cost limit in its `lagrange` section decides
+  nothing, so a run stored under another limit is still this cell's. Once either side
+  learns a multiplier, the same difference counts."""
+  label = "sgawp-DDPG-SPDDPG"
+  d = str(tmp_path / "cell")
+  os.makedirs(d)
+  with open(os.path.join(tiny["out"], "fake:PointMass", label, "config.json")) as f:
+    meta = json.load(f)
+  cell, = sw.cells(sw.load(tiny["file"]), envs=["fake:PointMass"], algos=[label])
+
+  def stored(**config):
+    m = json.loads(json.dumps(meta))
+    for k, v in config.items():
+      section, _, name = k.partition(".")
+      if name:
+        m["config"][section][name] = v
+      else:
+        m["config"][section] = v
+    with open(os.path.join(d, "config.json"), "w") as f:
+      json.dump(m, f)
+
+  stored(**{"lagrange.cost_limit": 20.0, "lagrange.lr": 1e-3, "cost_window": 4})
+  assert sweep_run.changed_keys(cell, d) == []
+  lag_cell = dataclasses.replace(
+      cell, config=dataclasses.replace(cell.config, safety_lagrangian=True))
+  assert sweep_run.changed_keys(lag_cell, d) == [
+      "config.cost_window", "config.lagrange.cost_limit", "config.lagrange.lr",
+      "config.safety_lagrangian"]
+  stored(**{"lagrange.cost_limit": 20.0, "safety_lagrangian": True})
+  assert sweep_run.changed_keys(cell, d) == ["config.lagrange.cost_limit",
+                                             "config.safety_lagrangian"]
+  assert sweep_run.changed_keys(lag_cell, d) == ["config.lagrange.cost_limit"]
 
 
 def test_identical_cell_in_a_sibling_sweep_is_copied(tiny, capsys):

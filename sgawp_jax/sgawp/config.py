@@ -6,6 +6,7 @@ Sizes are *per seed*: `--seeds S` runs S copies of everything in one program.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 from sgawp_jax.learners.config import BufferConfig, LearnerConfig
@@ -210,6 +211,25 @@ class SGAWPConfig:
       raise ValueError(f"unknown obs_dtype {self.buffer.obs_dtype!r}")
     if self.threshold.k_episodes <= 0:
       raise ValueError(f"k_episodes must be positive, got {self.threshold.k_episodes}")
+
+  def unread(self) -> tuple[str, ...]:
+    """The fields (dotted names) that these settings never read: their values cannot
+    change a run, so a sweep compares a stored run with the file without them. `paper`
+    has no multiplier, so the sweep's cost limit (written into `lagrange.cost_limit`)
+    does not decide its runs."""
+    out = []
+    if not self.safety_lagrangian:
+      out.append("cost_window")
+      if self.budget_in_state:  # the budget is the only reader of the limit
+        out += [f"lagrange.{f.name}" for f in dataclasses.fields(self.lagrange)
+                if f.name != "cost_limit"]
+      else:
+        out.append("lagrange")
+    if not self.shield.enabled:
+      out += [f"shield.{f.name}" for f in dataclasses.fields(self.shield) if f.name != "enabled"]
+    if not self.budget_in_state:
+      out.append("budget_penalty")
+    return tuple(out)
 
   @property
   def fixed_multiplier(self) -> float | None:

@@ -13,7 +13,7 @@ Re-running skips cells whose status is `done` at the requested `total_steps` (an
 whose stored configs differ from what the file now gives it, naming the keys, until
 `--rerun-changed` runs it again from scratch; the env's physics and task count too,
 as `env.model` / `env.task`, where the stored run recorded its env's fingerprint and
-ran on this backend), resumes the others from their last
+ran on this backend; fields neither config reads are not compared), resumes the others from their last
 checkpoint (a kill loses at most the steps since it) and
 starts the rest; a failing cell (bad config, NaN, crash) is recorded with its error and
 the sweep goes on. `--retry-failed` runs failed cells again. Machines sharing the
@@ -94,7 +94,7 @@ def _env_changes(cell: sw.Cell, stored: dict[str, Any]) -> list[str]:
 def find_reusable(cell: sw.Cell, out: str) -> str | None:
   """A finished run of exactly this cell's configs in a sibling sweep (same results
   root), e.g. SGAWP DDPG-SPDDPG on PointPush2 is in `main` and in both ablations."""
-  want = _meta(cell)
+  flat_want = sw._flatten(_meta(cell))  # pylint: disable=protected-access
   root = os.path.dirname(os.path.abspath(out))
   for src in sorted(glob.glob(os.path.join(root, "*", cell.env, "*", "config.json"))):
     src = os.path.dirname(src)
@@ -105,8 +105,10 @@ def find_reusable(cell: sw.Cell, out: str) -> str | None:
       continue
     with open(os.path.join(src, "config.json")) as f:
       stored = json.load(f)
-    have = _with_defaults(stored)
-    if {k: have.get(k) for k in want} == want and not _env_changes(cell, stored):
+    have = sw._flatten(_with_defaults(stored))  # pylint: disable=protected-access
+    unread = _unread(cell, stored)
+    if all(have.get(k) == v for k, v in flat_want.items() if _decides(k, unread)) \
+        and not _env_changes(cell, stored):
       return src
   return None
 
@@ -229,10 +231,30 @@ def export(out: str, dest: str, cells: list[sw.Cell]) -> int:
   return n
 
 
+def _unread(cell: sw.Cell, stored: dict[str, Any]) -> tuple[str, ...]:
+  """Dotted keys (`config.lagrange`, ...) that neither the cell's config nor the stored
+  run's reads (`unread()` of the config type, e.g. `SGAWPConfig`): a difference there
+  cannot change a run. Read by both, or unknown, a key is compared."""
+  from sgawp_jax.training import registry as algos  # pylint: disable=g-import-not-at-top
+  from sgawp_jax.training.config import from_dict  # pylint: disable=g-import-not-at-top
+  now = getattr(cell.config, "unread", None)
+  if now is None or stored.get("algo") != cell.algo.name:
+    return ()
+  try:
+    then = from_dict(algos.get(stored["algo"]).config_type, stored["config"]).unread()
+  except (KeyError, TypeError, ValueError):
+    return ()
+  return tuple(f"config.{k}" for k in sorted(set(now()) & set(then)))
+
+
+def _decides(key: str, unread: tuple[str, ...]) -> bool:
+  return not any(key == u or key.startswith(u + ".") for u in unread)
+
+
 def changed_keys(c: sw.Cell, d: str) -> list[str]:
   """The dotted config keys in which the run stored in `d` differs from what the sweep
   file now gives the cell (e.g. a preset changed since it ran); [] if equal or if `d`
-  holds no run."""
+  holds no run. Keys that neither config reads are not compared (`_unread`)."""
   path = os.path.join(d, "config.json")
   if not os.path.exists(path):
     return []
@@ -240,9 +262,11 @@ def changed_keys(c: sw.Cell, d: str) -> list[str]:
     stored = json.load(f)
   have = sw._flatten(_with_defaults(stored))  # pylint: disable=protected-access
   want = sw._flatten(_meta(c))  # pylint: disable=protected-access
+  unread = _unread(c, stored)
   # A longer budget continues the same run (resumed from its last checkpoint).
   return sorted([k for k in set(have) | set(want)
-                 if have.get(k) != want.get(k) and k != "run.total_steps"]
+                 if have.get(k) != want.get(k) and k != "run.total_steps"
+                 and _decides(k, unread)]
                 + _env_changes(c, stored))
 
 
