@@ -418,7 +418,9 @@ def mjx_scene_model(cfg: TaskConfig, scene) -> CModel:
   groups = [(g, k, f"{g[:-1]}{k}") for g, n in (
       ("vases", scene.vase_slots), ("gremlins", scene.gremlin_slots),
       ("pillars", scene.pillar_slots), ("buttons", scene.button_slots)) for k in range(n)]
-  xml = scene_lib.build_xml(cfg, sensors=True)
+  # C MuJoCo collides the Car's wheel cylinders with every object, so they touch objects
+  # themselves, not MJX's box proxies (docs/deviations.md, row 16).
+  xml = scene_lib.build_xml(cfg, sensors=True, exact=True)
   if "</sensor>" not in xml:
     raise AssertionError("the robot has no sensors")
   xml = xml.replace("</sensor>", contact_sensors_xml(groups) + "</sensor>")

@@ -21,9 +21,10 @@ ROBOT_OVERRIDES = {
     "Doggo": dict(floor_condim=3),
 }
 # Task families whose default scene on the C-MuJoCo backend is Safety-Gym's own
-# (`scene="original"`): the project's scene is not faithful there at the policy level
-# (docs/deviations.md, row 11: a trained Car's Button cost 111 against 88), and the
-# original steps at ~0.7x its speed. MJX cannot step the original scene.
+# (`scene="original"`, ~0.7x the speed; MJX cannot step it). Car Button: with the wheels'
+# box proxies a trained Car's Button cost came out 124 against 104; with the wheel
+# cylinders paired (the C backend now) 110 against 104, one policy so far
+# (docs/deviations.md, rows 11 and 16), so the original stays the default until more agree.
 ORIGINAL_SCENE_FAMILIES = (("Car", "Button"),)
 TASKS = ("Goal", "Button", "Push")
 LEVELS = (0, 1, 2)

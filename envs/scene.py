@@ -88,11 +88,13 @@ def _box_is_free(cfg: TaskConfig) -> bool:
   return cfg.box_joint == "free"
 
 
-def build_xml(cfg: TaskConfig, *, sensors: bool = False) -> str:
+def build_xml(cfg: TaskConfig, *, sensors: bool = False, exact: bool = False) -> str:
   """MJCF of the MJX scene for `cfg` (see the module docstring).
 
   `sensors=True` adds the robot's sensors (only the robot-only model that
-  envs/physics.py reads them from needs them).
+  envs/physics.py reads them from needs them). `exact=True` pairs objects with the robot
+  geoms the robot's `proxies` stand for (the Car's wheel cylinders), for C MuJoCo, which
+  collides a cylinder with any geom; MJX cannot, so its scene keeps the proxies.
   """
   robot = ROBOTS[cfg.robot]
   bodies: list[str] = []
@@ -105,9 +107,11 @@ def build_xml(cfg: TaskConfig, *, sensors: bool = False) -> str:
   # Explicit pairs take MJCF's pair defaults (condim 3, sliding friction 1), not the
   # geoms' condim 6: measured to make no difference (docs/deviations.md, row 12), and
   # 4 constraint rows per contact instead of 10.
+  proxy_of = dict(robot.proxies) if exact else {}
+
   def touch(geom: str):
     for rg in robot.collision_geoms:
-      pairs.append(f'<pair geom1="{rg}" geom2="{geom}" condim="3"/>')
+      pairs.append(f'<pair geom1="{proxy_of.get(rg, rg)}" geom2="{geom}" condim="3"/>')
 
   s = cfg.vase_size
   vmass = 0.001 * (2 * s) ** 3  # density 0.001, as in Safety-Gym

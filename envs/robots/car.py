@@ -18,6 +18,11 @@ What the MJX version changes, and why (numbers: tests/test_robot_car.py):
   pillar capsules, it gives the wheel's distance and contact depth. Only the rim corners
   above and below the axis differ: button spheres find the proxy up to 0.009 m nearer
   (MJX has sphere-cylinder collision, so a scene could pair buttons with the wheels).
+  That is enough to change what a trained policy pays on Button: a flat proxy face
+  meets a button sphere at its equator and holds the car where the round wheel rolls
+  past, and a gremlin's lower edge grazes the flat proxy top. The C backend, which
+  collides a cylinder with anything, pairs the wheels themselves (`proxies`;
+  docs/deviations.md, row 16).
 - Every contact is an explicit pair (the scene's geoms have contype 0): the wheels and
   the rear sphere with the floor, and `collision_geoms` with every object. The boxes
   get no floor pair: they clear the floor by 5 cm, so one touches it only past ~34
@@ -147,6 +152,7 @@ CAR = RobotSpec(
     sensors=SENSORS,
     floor_pairs=FLOOR_PAIRS,
     collision_geoms=COLLISION_GEOMS,
+    proxies=(("left_proxy", "left"), ("right_proxy", "right")),
     radius=RADIUS,
     reach_margin=REACH_MARGIN,
     sensor_layout=SITE_SENSORS + (("ballangvel_rear", 3), ("ballquat_rear", 9)),

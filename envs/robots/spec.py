@@ -37,6 +37,9 @@ class RobotSpec:
       contacts; the scene has no implicit collisions).
     self_pairs: MJCF `<pair>` elements between robot geoms (usually empty).
     collision_geoms: robot geoms paired with every object geom.
+    proxies: `(proxy, geom)`: a collision geom that stands in for a robot geom MJX cannot
+      collide with every object (the Car's wheel cylinders); a backend that can (C
+      MuJoCo) pairs the geom itself (`envs.scene.build_xml(exact=True)`).
     radius: bound on the horizontal distance of any collision geom point from the root
       body's origin, over all reachable joint configurations (metres).
     reach_margin: bound on how far the robot's geoms and an object can approach each
@@ -73,6 +76,7 @@ class RobotSpec:
   reference_actuators: str
   reference_sensors: str
   self_pairs: str = ""
+  proxies: tuple[tuple[str, str], ...] = ()
 
   @property
   def sensor_size(self) -> int:
