@@ -15,6 +15,7 @@ from envs import layout as layout_lib
 from envs import objects, scene as scene_lib, tasks
 from envs.lidar import pseudo_lidar
 from envs.physics import Physics
+from envs import registry
 from envs.registry import TaskConfig
 from envs.robots import ROBOTS
 from envs.robots.common import yaw_quat
@@ -70,8 +71,9 @@ class SafetyEnv:
     """What decides this env's dynamics and scoring, so that a run records the scene it
     trained on: `backend`, `scene`, `model` (a hash of every MuJoCo model the physics
     steps, in MuJoCo's binary format: geometry, contact and solver parameters) and `task`
-    (a hash of the `TaskConfig`: rewards, costs, layout, episode length). Two envs with
-    equal fingerprints step and score alike; a MuJoCo version change alters `model`."""
+    (`envs.registry.task_digest` of the `TaskConfig`: rewards, costs, layout, episode
+    length). Two envs with equal fingerprints step and score alike; a MuJoCo version
+    change alters `model`."""
     if self.backend == "mjx":
       models = [self.mj_model, self.physics.light_mj]
     else:
@@ -81,7 +83,7 @@ class SafetyEnv:
       buf = np.zeros(mujoco.mj_sizeModel(m), np.uint8)
       mujoco.mj_saveModel(m, None, buf)
       h.update(buf.tobytes())
-    task = hashlib.sha256(repr(self.cfg).encode()).hexdigest()[:16]
+    task = registry.task_digest(self.cfg)
     return {"backend": self.backend, "scene": self.scene_name,
             "model": h.hexdigest()[:16], "task": task}
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import re
 
 ROBOTS = ("Point", "Car", "Doggo")
@@ -187,6 +188,26 @@ def resolve(name: str) -> TaskConfig:
     raise ValueError(f"unknown env {name!r}; {hint}valid names: {valid} ({aliases})")
   robot, task, level = match.group(1), match.group(2), int(match.group(3))
   return _level_table(robot, task, level)
+
+
+# Fields added to `TaskConfig` after runs began recording its digest: at their default
+# they are left out of `task_digest`, so that adding a knob that changes nothing keeps
+# every stored run's `env.task` (and a sweep cell stays `done`); set to another value they
+# count. Append a field here when adding one with a default that keeps today's behaviour.
+DIGEST_IF_SET: tuple[str, ...] = ()
+
+
+def task_digest(cfg: TaskConfig, if_set: tuple[str, ...] = DIGEST_IF_SET) -> str:
+  """16 hex digits of the sha256 of `cfg`'s dataclass repr, without the `if_set` fields
+  that hold their default. With none left out it is the hash of `repr(cfg)`, the digest
+  runs have recorded as `env.task` since fingerprints began."""
+  parts = []
+  for f in dataclasses.fields(cfg):
+    v = getattr(cfg, f.name)
+    if f.repr and not (f.name in if_set and v == f.default):
+      parts.append(f"{f.name}={v!r}")
+  text = f"{type(cfg).__name__}({', '.join(parts)})"
+  return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
 def with_overrides(cfg: TaskConfig, **overrides) -> TaskConfig:

@@ -3,10 +3,13 @@ whose env's physics or task changed since is told apart, on resume and in sweeps
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
 import json
 import os
 
 import envs
+from envs import registry
 from sgawp_jax.sweeps import runner as sweep_run
 from sgawp_jax.sweeps import spec as sw
 from sgawp_jax.training import registry as algos
@@ -31,6 +34,28 @@ def test_fingerprint_is_stable_and_tells_physics_from_task_changes():
   assert reward["model"] == a["model"] and reward["task"] != a["task"]
   mjx = envs.make("CarButton1", backend="mjx").fingerprint()
   assert mjx["backend"] == "mjx" and mjx["task"] == a["task"]
+
+
+def test_task_digest_keeps_stored_hashes_and_ignores_new_fields_at_their_default():
+  cfg = registry.resolve("CarGoal2")
+  # The digest runs have recorded: the hash of the dataclass repr ...
+  assert registry.task_digest(cfg) == hashlib.sha256(repr(cfg).encode()).hexdigest()[:16]
+  # ... for which the committed main CarGoal2 cells hold this value.
+  stored = json.load(open(os.path.join(REPO, "experiments", "results", "main", "CarGoal2",
+                                       "ppo", "config.json")))["env"]["task"]
+  assert registry.task_digest(cfg) == stored
+
+  @dataclasses.dataclass(frozen=True)
+  class TaskConfig(registry.TaskConfig):  # the same config with a knob added later
+    new_knob: float = 1.0
+
+  grown = TaskConfig(**dataclasses.asdict(cfg))
+  assert repr(grown) != repr(cfg)
+  assert registry.task_digest(grown, if_set=("new_knob",)) == registry.task_digest(cfg)
+  moved = dataclasses.replace(grown, new_knob=2.0)
+  assert registry.task_digest(moved, if_set=("new_knob",)) != registry.task_digest(cfg)
+  # Without the entry the added field counts even at its default.
+  assert registry.task_digest(grown, if_set=()) != registry.task_digest(cfg)
 
 
 def test_env_diff_compares_only_what_is_known_on_the_same_backend_and_scene():
