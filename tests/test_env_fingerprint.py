@@ -68,6 +68,9 @@ def test_env_diff_compares_only_what_is_known_on_the_same_backend_and_scene():
   # Unknown (a run stored before fingerprints, a test env) or another backend: no claim.
   assert rundir.env_diff(None, fp) == [] and rundir.env_diff(fp, None) == []
   assert rundir.env_diff(fp, {**fp, "backend": "mjx", "model": "bb"}) == []
+  # Another scene on the same backend (a family's default scene changed): named as such.
+  assert rundir.env_diff(fp, {**fp, "scene": "original", "model": "bb"}) == [
+      "env.scene (stored 'mjx', requested 'original')"]
   # A resume sees it too; the rest of the config is compared as before.
   meta = {"algo": "ppo", "config": {}, "run": {"env": "PointGoal1", "total_steps": 10}}
   assert rundir.config_diff({**meta, "env": fp}, {**meta, "env": {**fp, "model": "bb"}}) == [

@@ -85,13 +85,15 @@ def _diff(a: Any, b: Any, prefix: str = "", defaults: Any = None) -> list[str]:
 
 def env_changes(stored: dict[str, str] | None, requested: dict[str, str] | None) -> list[str]:
   """The fields of the env a run trained on (`meta["env"]`, `SafetyEnv.fingerprint()`)
-  that differ from the env requested now: `model` (the scene's physics changed), `task`
-  (its rewards or costs). Compared only where both are known and on the same backend
-  and scene (a run written before fingerprints were recorded, a test env, or a run made
-  on the other backend tells nothing here)."""
-  if not stored or not requested or any(
-      stored.get(k) != requested.get(k) for k in ("backend", "scene")):
+  that differ from the env requested now: `scene` (another scene, e.g. after a family's
+  default scene changed; its model differs by construction, so only `scene` is named),
+  `model` (the scene's physics changed), `task` (its rewards or costs). Compared only
+  where both are known and on the same backend (a run written before fingerprints were
+  recorded, a test env, or a run made on the other backend tells nothing here)."""
+  if not stored or not requested or stored.get("backend") != requested.get("backend"):
     return []
+  if stored.get("scene") != requested.get("scene"):
+    return ["scene"] + (["task"] if stored.get("task") != requested.get("task") else [])
   return [k for k in ("model", "task") if stored.get(k) != requested.get(k)]
 
 
