@@ -49,8 +49,9 @@ def make(name: str, *, backend: str | None = None, scene: str | None = None,
   The default is the `SGAWP_PHYSICS` environment variable if set, else `"mujoco"` when
   JAX's default device is a CPU and `"mjx"` on an accelerator. `scene` is `"mjx"` (the
   MJX scene of `envs/scene.py`, both backends) or `"original"` (Safety-Gym's own scene,
-  `backend="mujoco"` only); by default `"mjx"`, except Car Button on the `"mujoco"`
-  backend (`registry.ORIGINAL_SCENE_FAMILIES`, docs/deviations.md). `overrides` replace fields of its `TaskConfig` (e.g.
+  `backend="mujoco"` only); by default `"mjx"`, except for the families in
+  `registry.ORIGINAL_SCENE_FAMILIES` on the `"mujoco"` backend (none today;
+  docs/deviations.md). `overrides` replace fields of its `TaskConfig` (e.g.
   `vase_slots=0` for every vase in the physics); unknown names, fields, backends or
   scenes raise a `ValueError` listing the valid ones.
   """

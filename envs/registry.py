@@ -22,11 +22,12 @@ ROBOT_OVERRIDES = {
     "Doggo": dict(floor_condim=3),
 }
 # Task families whose default scene on the C-MuJoCo backend is Safety-Gym's own
-# (`scene="original"`, ~0.7x the speed; MJX cannot step it). Car Button: with the wheels'
-# box proxies a trained Car's Button cost came out 124 against 104; with the wheel
-# cylinders paired (the C backend now) 110 against 104, one policy so far
-# (docs/deviations.md, rows 11 and 16), so the original stays the default until more agree.
-ORIGINAL_SCENE_FAMILIES = (("Car", "Button"),)
+# (`scene="original"`, ~0.7x the speed; MJX cannot step it): one whose project scene is
+# not faithful at the policy level (`experiments/scene_fidelity.py`) goes here, e.g.
+# `("Car", "Button")`. None today: Car Button, the last one, scores the same in both
+# scenes since the C backend pairs the wheel cylinders with objects (two policies, ESC
+# +6 % and +8 %; docs/deviations.md, rows 11 and 16).
+ORIGINAL_SCENE_FAMILIES: tuple[tuple[str, str], ...] = ()
 TASKS = ("Goal", "Button", "Push")
 LEVELS = (0, 1, 2)
 

@@ -7,7 +7,7 @@ Safety-Gym's original scene, on the same layouts.
 For each run directory the last checkpoint's deterministic evaluated policy ("eval": a
 baseline's policy, SGAWP's safety policy) runs `--episodes` episodes per seed with the
 same evaluation keys (so the same layouts) in the project's scene (`scene="mjx"`, the
-default of every family but Car Button; C MuJoCo) and in `scene="original"`. Per scene: ER and ESC, the mean over
+default; C MuJoCo) and in `scene="original"`. Per scene: ER and ESC, the mean over
 all episodes of all seeds and its standard error; then the gaps and whether they pass:
 ESC within 2 standard errors of the gap and within 15 %, ER within 10 %.
 The table is appended to (one row per run), so several runs can be measured one by one;

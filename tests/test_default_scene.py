@@ -9,7 +9,16 @@ from envs import registry
 from sgawp_jax.training.config import RunConfig
 
 
-def test_car_button_defaults_to_the_original_scene_on_c_mujoco_only():
+def test_every_family_defaults_to_the_project_scene():
+  for name in ("CarButton1", "CarGoal1", "CarPush1", "PointButton1", "DoggoButton1"):
+    assert envs.make(name, backend="mujoco").scene_name == "mjx", name
+  assert envs.make("CarButton1", backend="mujoco", scene="original").scene_name == "original"
+  for name in envs.names():
+    assert registry.default_scene(envs.resolve(name), "mujoco") == "mjx", name
+
+
+def test_a_listed_family_defaults_to_the_original_scene_on_c_mujoco_only(monkeypatch):
+  monkeypatch.setattr(registry, "ORIGINAL_SCENE_FAMILIES", (("Car", "Button"),))
   assert envs.make("CarButton1", backend="mujoco").scene_name == "original"
   assert envs.make("CarButton1", backend="mujoco", scene="mjx").scene_name == "mjx"
   for name in ("CarGoal1", "CarPush1", "PointButton1", "DoggoButton1"):

@@ -85,8 +85,8 @@ def bench_env_main(argv: Sequence[str]) -> None:
                  help="physics backend(s) (default: SGAWP_PHYSICS, else mujoco on a CPU)")
   p.add_argument("--scene", choices=("mjx", "original"), default=None,
                  help="'mjx': the project's scene; 'original': Safety-Gym's own (mujoco "
-                      "backend only); default: the env's own (original for Car Button on "
-                      "mujoco)")
+                      "backend only); default: the env's (envs.registry.default_scene: "
+                      "mjx)")
   a = p.parse_args(argv)
   import envs  # pylint: disable=g-import-not-at-top
   from envs import bench, cpu_physics  # pylint: disable=g-import-not-at-top

@@ -44,7 +44,7 @@ class RunConfig:
   """Override of the env's episode length (None: the env's own, 1000)."""
   scene: str | None = None
   """`mjx` (the project's scene), `original` (Safety-Gym's own, C-MuJoCo backend only) or
-  None: the env's default (`envs.make`: `original` for Car Button on C MuJoCo)."""
+  None: the env's default (`envs.registry.default_scene`: `mjx` for every family today)."""
 
   def validate(self, steps_per_iter: int | None = None) -> None:
     for name in ("seeds", "total_steps", "log_every", "eval_every", "eval_episodes",
