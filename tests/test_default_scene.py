@@ -33,3 +33,15 @@ def test_run_config_scene_is_checked():
   RunConfig(scene="original").validate()
   with pytest.raises(ValueError, match="scene must be 'mjx', 'original' or None"):
     RunConfig(scene="orig").validate()
+
+
+def test_a_stored_run_is_rebuilt_in_the_scene_it_trained_in(monkeypatch):
+  from envs import cpu_physics
+  from sgawp_jax.training.evaluation import trained_scene
+  monkeypatch.setattr(cpu_physics, "default_backend", lambda: "mujoco")
+  meta = {"env": {"backend": "mujoco", "scene": "original", "model": "m", "task": "t"}}
+  assert trained_scene(meta, None) == "original"  # trained when it was the default
+  assert trained_scene(meta, "mjx") == "mjx"  # the run config named one
+  assert trained_scene({}, None) is None  # no fingerprint: the env's default
+  monkeypatch.setattr(cpu_physics, "default_backend", lambda: "mjx")
+  assert trained_scene(meta, None) is None  # MJX has only the project's scene

@@ -62,6 +62,17 @@ ENV_STATE = "alg/env/"
 """Where the vectorised envs' state sits in a checkpointed `TrainState`."""
 
 
+def trained_scene(meta: dict[str, Any], scene: str | None) -> str | None:
+  """The scene to rebuild a run in: `scene` if the run config named one, else the one its
+  env fingerprint records when that run used today's default backend (a family's default
+  scene may have changed since it trained), else None (the env's default)."""
+  fp = meta.get("env") or {}
+  if scene is not None or "scene" not in fp:
+    return scene
+  from envs import cpu_physics  # pylint: disable=g-import-not-at-top
+  return fp["scene"] if fp.get("backend") == cpu_physics.default_backend() else None
+
+
 def load_trainer(run_dir: str, step: int | None = None, *, episode_len: int | None = None,
                  env: Any = None, eval_episodes: int = 1) -> tuple[Any, Any, dict[str, Any]]:
   """Rebuilds a run directory's `Trainer` and restores a checkpoint (the last by default).
@@ -88,7 +99,8 @@ def load_trainer(run_dir: str, step: int | None = None, *, episode_len: int | No
   if not (os.path.isdir(ck_dir) and any(n.isdigit() for n in os.listdir(ck_dir))):
     # Checked before the manager is made: it would create the folder.
     raise ValueError(f"{run_dir} has no checkpoint to load (no {ck_dir}/<step>)")
-  env = env if env is not None else make_env(run.env, run.episode_length, run.scene)
+  env = env if env is not None else make_env(run.env, run.episode_length,
+                                            trained_scene(meta, run.scene))
   alg = spec.build(env, cfg, episode_length=run.episode_length, eval_episodes=eval_episodes)
   trainer = Trainer(alg, run)
   ckpt = Checkpointer(ck_dir, run.max_to_keep, meta)
