@@ -12,10 +12,9 @@ from mujoco import mjx
 import numpy as np
 
 from envs import layout as layout_lib
-from envs import objects, scene as scene_lib, tasks
+from envs import objects, registry, scene as scene_lib, tasks
 from envs.lidar import pseudo_lidar
 from envs.physics import Physics
-from envs import registry
 from envs.registry import TaskConfig
 from envs.robots import ROBOTS
 from envs.robots.common import yaw_quat
