@@ -58,7 +58,7 @@ def test_task_digest_keeps_stored_hashes_and_ignores_new_fields_at_their_default
   assert registry.task_digest(grown, if_set=()) != registry.task_digest(cfg)
 
 
-def test_env_diff_compares_only_what_is_known_on_the_same_backend_and_scene():
+def test_env_diff_compares_only_what_is_known_on_the_same_backend():
   fp = {"backend": "mujoco", "scene": "mjx", "model": "aa", "task": "tt"}
   assert rundir.env_diff(fp, dict(fp)) == []
   assert rundir.env_diff(fp, {**fp, "model": "bb"}) == [

@@ -92,9 +92,9 @@ def env_changes(stored: dict[str, str] | None, requested: dict[str, str] | None)
   recorded, a test env, or a run made on the other backend tells nothing here)."""
   if not stored or not requested or stored.get("backend") != requested.get("backend"):
     return []
-  if stored.get("scene") != requested.get("scene"):
-    return ["scene"] + (["task"] if stored.get("task") != requested.get("task") else [])
-  return [k for k in ("model", "task") if stored.get(k) != requested.get(k)]
+  same_scene = stored.get("scene") == requested.get("scene")
+  keys = ("model", "task") if same_scene else ("scene", "task")
+  return [k for k in keys if stored.get(k) != requested.get(k)]
 
 
 def env_diff(stored: dict[str, str] | None, requested: dict[str, str] | None) -> list[str]:
