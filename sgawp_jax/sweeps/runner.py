@@ -15,8 +15,8 @@ whose stored configs differ from what the file now gives it, naming the keys, un
 too, as `env.scene` / `env.model` / `env.task`, where the stored run recorded its env's
 fingerprint and ran on this backend; fields neither config reads are not compared),
 resumes the others from their last checkpoint (a kill loses at most the steps since
-it) and starts the rest; a failing cell (bad config, NaN, crash) is recorded with its error and
-the sweep goes on. `--retry-failed` runs failed cells again. Machines sharing the
+it) and starts the rest; a failing cell (bad config, NaN, crash) is recorded with its
+error and the sweep goes on. `--retry-failed` runs failed cells again. Machines sharing the
 results directory split the grid with `--shard i/n`; the per-cell lock (created with
 O_CREAT|O_EXCL) keeps two processes off one cell even if shards overlap. The manifest is
 rebuilt from the status files after every cell, so concurrent writers cannot lose an
