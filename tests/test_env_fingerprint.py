@@ -12,6 +12,7 @@ import envs
 from envs import registry
 from sgawp_jax.sweeps import runner as sweep_run
 from sgawp_jax.sweeps import spec as sw
+from sgawp_jax.sweeps import stored as sweep_stored
 from sgawp_jax.training import registry as algos
 from sgawp_jax.training import rundir
 from sgawp_jax.training.config import RunConfig
@@ -89,13 +90,13 @@ def test_config_json_records_the_fingerprint_of_a_real_env_only():
 
 def test_a_sweep_cell_whose_env_changed_is_named_changed(tmp_path, monkeypatch):
   monkeypatch.setenv("SGAWP_PHYSICS", "mujoco")
-  sweep_run._fingerprint.cache_clear()  # pylint: disable=protected-access
+  sweep_stored.env_fingerprint.cache_clear()
   cell, = sw.cells(sw.load(os.path.join(REPO, "experiments", "main.toml")),
                    envs=["PointGoal2"], algos=["ppo"])
   d = tmp_path / "cell"
   d.mkdir()
   now = envs.make("PointGoal2", backend="mujoco").fingerprint()
-  stored = sweep_run._meta(cell)  # pylint: disable=protected-access
+  stored = sweep_stored.cell_meta(cell)
   write = lambda m: (d / "config.json").write_text(json.dumps(m))
   write(stored)  # written before fingerprints were recorded: nothing to compare
   assert sweep_run.changed_keys(cell, str(d)) == []
@@ -103,5 +104,5 @@ def test_a_sweep_cell_whose_env_changed_is_named_changed(tmp_path, monkeypatch):
   assert sweep_run.changed_keys(cell, str(d)) == []
   write({**stored, "env": {**now, "model": "0" * 16}})  # trained on another scene
   assert sweep_run.changed_keys(cell, str(d)) == ["env.model"]
-  why = sweep_run._todo(cell, str(d), retry_failed=False)  # pylint: disable=protected-access
+  why = sweep_run.skip_reason(cell, str(d), retry_failed=False)
   assert "env.model" in why and "--rerun-changed" in why

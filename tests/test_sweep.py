@@ -319,17 +319,17 @@ def test_a_worker_that_dies_unrecorded_is_marked_failed(tiny, tmp_path):
   d = str(tmp_path / "fake:PointMass" / cell.algo.label)
   log = tmp_path / "worker.log"
   log.write_text("compiling\nKilled\n")
-  sweep_run._write_status(d, status="done", attempt=3, wall_s=1.0)
+  sweep_run.write_status(d, status="done", attempt=3, wall_s=1.0)
   sweep_run._record_dead_worker(cell, d, 0, 3, str(log))  # exit 0: nothing to record
   assert sweep_run.read_status(d)["status"] == "done"
   sweep_run._record_dead_worker(cell, d, -9, 3, str(log))  # never started the cell
   st = sweep_run.read_status(d)
   assert (st["status"], st["attempt"], st["traceback"]) == ("failed", 4, ["compiling", "Killed"])
   assert "exited with code -9" in st["error"] and st["cell"] == cell.key
-  sweep_run._write_status(d, status="running", attempt=5)  # killed mid-run
+  sweep_run.write_status(d, status="running", attempt=5)  # killed mid-run
   sweep_run._record_dead_worker(cell, d, -9, 4, str(log))
   assert sweep_run.read_status(d)["status"] == "failed"
-  sweep_run._write_status(d, status="failed", attempt=6, error="ValueError: x")  # recorded
+  sweep_run.write_status(d, status="failed", attempt=6, error="ValueError: x")  # recorded
   sweep_run._record_dead_worker(cell, d, 1, 5, str(log))
   assert sweep_run.read_status(d)["error"] == "ValueError: x"
 

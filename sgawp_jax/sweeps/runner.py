@@ -26,8 +26,6 @@ entry (at worst the manifest lags by one cell until the next rebuild).
 from __future__ import annotations
 
 import argparse
-import functools
-import glob
 import json
 import os
 import shutil
@@ -41,91 +39,8 @@ from typing import Any, Sequence
 from sgawp_jax.training import rundir
 from sgawp_jax.sweeps import spec as sw
 from sgawp_jax.sweeps.lock import LOCK_STALE_S, Watchdog, _side, acquire, release  # noqa: F401
-
-
-def cell_dir(out: str, cell: sw.Cell) -> str:
-  return os.path.join(out, cell.env, cell.algo.label)
-
-
-def read_status(d: str) -> dict[str, Any] | None:
-  try:
-    with open(_side(d, ".status.json")) as f:
-      return json.load(f)
-  except (FileNotFoundError, json.JSONDecodeError):
-    return None
-
-
-def _write_status(d: str, **status: Any) -> None:
-  os.makedirs(os.path.dirname(d), exist_ok=True)
-  rundir.atomic_write(_side(d, ".status.json"), json.dumps(status, indent=2) + "\n")
-
-
-def _last_checkpoint(d: str) -> int | None:
-  ck = os.path.join(d, "checkpoints")
-  steps = [int(n) for n in os.listdir(ck) if n.isdigit()] if os.path.isdir(ck) else []
-  return max(steps) if steps else None
-
-
-def _meta(cell: sw.Cell) -> dict[str, Any]:
-  """The parts of config.json that decide the run (as stored: JSON-normalised)."""
-  from sgawp_jax.training.config import to_dict  # pylint: disable=g-import-not-at-top
-  return json.loads(json.dumps({"algo": cell.algo.name, "config": to_dict(cell.config),
-                                "run": to_dict(cell.run)}))
-
-
-@functools.lru_cache(maxsize=None)
-def _fingerprint(env: str, scene: str | None) -> dict[str, str] | None:
-  """The fingerprint of the env a cell would train on here (None for test envs)."""
-  from sgawp_jax.training.loop import make_env  # pylint: disable=g-import-not-at-top
-  fp = getattr(make_env(env, None, scene), "fingerprint", None)
-  return fp() if fp is not None else None
-
-
-def _env_changes(cell: sw.Cell, stored: dict[str, Any]) -> list[str]:
-  """The dotted keys (`env.model`, `env.task`) in which the env a stored config.json
-  records differs from the env the cell would get now; the env is built only for a run
-  that recorded one."""
-  if not stored.get("env"):
-    return []
-  now = _fingerprint(cell.run.env, cell.run.scene)
-  return [f"env.{k}" for k in rundir.env_changes(stored["env"], now)]
-
-
-def find_reusable(cell: sw.Cell, out: str) -> str | None:
-  """A finished run of exactly this cell's configs in a sibling sweep (same results
-  root), e.g. SGAWP DDPG-SPDDPG on PointPush2 is in `main` and in both ablations."""
-  flat_want = sw._flatten(_meta(cell))  # pylint: disable=protected-access
-  root = os.path.dirname(os.path.abspath(out))
-  for src in sorted(glob.glob(os.path.join(root, "*", cell.env, "*", "config.json"))):
-    src = os.path.dirname(src)
-    if os.path.abspath(src) == os.path.abspath(cell_dir(out, cell)):
-      continue
-    st = read_status(src) or {}
-    if st.get("status") != "done" or not os.path.exists(os.path.join(src, "final_eval.json")):
-      continue
-    with open(os.path.join(src, "config.json")) as f:
-      stored = json.load(f)
-    have = sw._flatten(_with_defaults(stored))  # pylint: disable=protected-access
-    unread = _unread(cell, stored)
-    if all(have.get(k) == v for k, v in flat_want.items() if _decides(k, unread)) \
-        and not _env_changes(cell, stored):
-      return src
-  return None
-
-
-def _with_defaults(meta: dict[str, Any]) -> dict[str, Any]:
-  """A stored config.json's deciding parts with the fields added since it was written
-  filled in at their defaults (new fields default to the old behaviour), JSON-normalised;
-  a config that no longer parses is returned as stored (and so matches nothing new)."""
-  from sgawp_jax.training import registry as algos  # pylint: disable=g-import-not-at-top
-  from sgawp_jax.training.config import RunConfig, from_dict, to_dict  # pylint: disable=g-import-not-at-top
-  try:
-    spec = algos.get(meta["algo"])
-    full = {"algo": meta["algo"], "config": to_dict(from_dict(spec.config_type, meta["config"])),
-            "run": to_dict(from_dict(RunConfig, meta["run"]))}
-  except (KeyError, TypeError, ValueError):
-    return meta
-  return json.loads(json.dumps(full))
+from sgawp_jax.sweeps.stored import (cell_dir, changed_keys, find_reusable, last_checkpoint,
+                                     read_status, skip_reason, write_status)
 
 
 def run_cell(cell: sw.Cell, d: str, final_episodes: int, *, progress: bool = False,
@@ -143,7 +58,7 @@ def run_cell(cell: sw.Cell, d: str, final_episodes: int, *, progress: bool = Fal
               code=rundir.code_version(), attempt=prev.get("attempt", 0) + 1,
               previous_wall_s=prev.get("wall_s", 0.0) + prev.get("previous_wall_s", 0.0)
               if prev.get("status") != "done" else 0.0)
-  _write_status(d, status="running", **base)
+  write_status(d, status="running", **base)
   if reuse_from is not None:  # same configs ran elsewhere: copy, do not recompute
     if os.path.exists(d):
       shutil.rmtree(d)
@@ -151,15 +66,15 @@ def run_cell(cell: sw.Cell, d: str, final_episodes: int, *, progress: bool = Fal
     src = read_status(reuse_from) or {}
     status = dict(status="done", resumed=False, wall_s=src.get("wall_s"), error=None,
                   copied_from=reuse_from, timing=src.get("timing"))
-    _write_status(d, **base, **status, finished=time.strftime("%Y-%m-%dT%H:%M:%S%z"))
+    write_status(d, **base, **status, finished=time.strftime("%Y-%m-%dT%H:%M:%S%z"))
     return {**base, **status}
   def stalled(idle: float) -> None:
-    _write_status(d, **base, status="failed", wall_s=time.time() - t0,
+    write_status(d, **base, status="failed", wall_s=time.time() - t0,
                   error=f"stalled: no metrics row for {idle:.0f} s (--stall-timeout)")
     release(d)
   dog = Watchdog(stall_s, stalled) if stall_s > 0 else None
   try:
-    last = _last_checkpoint(d)
+    last = last_checkpoint(d)
     resumed = last is not None
     if last != cell.run.total_steps:
       # A loss or parameter that turns non-finite stops the run inside `train`
@@ -187,7 +102,7 @@ def run_cell(cell: sw.Cell, d: str, final_episodes: int, *, progress: bool = Fal
   if os.path.exists(timing):
     with open(timing) as f:
       status["timing"] = json.load(f)
-  _write_status(d, **base, **status, finished=time.strftime("%Y-%m-%dT%H:%M:%S%z"))
+  write_status(d, **base, **status, finished=time.strftime("%Y-%m-%dT%H:%M:%S%z"))
   return {**base, **status}
 
 
@@ -229,62 +144,6 @@ def export(out: str, dest: str, cells: list[sw.Cell]) -> int:
     n += 1
   shutil.copy2(os.path.join(out, "manifest.json"), os.path.join(dest, "manifest.json"))
   return n
-
-
-def _unread(cell: sw.Cell, stored: dict[str, Any]) -> tuple[str, ...]:
-  """Dotted keys (`config.lagrange`, ...) that neither the cell's config nor the stored
-  run's reads (`unread()` of the config type, e.g. `SGAWPConfig`): a difference there
-  cannot change a run. Read by both, or unknown, a key is compared."""
-  from sgawp_jax.training import registry as algos  # pylint: disable=g-import-not-at-top
-  from sgawp_jax.training.config import from_dict  # pylint: disable=g-import-not-at-top
-  now = getattr(cell.config, "unread", None)
-  if now is None or stored.get("algo") != cell.algo.name:
-    return ()
-  try:
-    then = from_dict(algos.get(stored["algo"]).config_type, stored["config"]).unread()
-  except (KeyError, TypeError, ValueError):
-    return ()
-  return tuple(f"config.{k}" for k in sorted(set(now()) & set(then)))
-
-
-def _decides(key: str, unread: tuple[str, ...]) -> bool:
-  return not any(key == u or key.startswith(u + ".") for u in unread)
-
-
-def changed_keys(c: sw.Cell, d: str) -> list[str]:
-  """The dotted config keys in which the run stored in `d` differs from what the sweep
-  file now gives the cell (e.g. a preset changed since it ran); [] if equal or if `d`
-  holds no run. Keys that neither config reads are not compared (`_unread`)."""
-  path = os.path.join(d, "config.json")
-  if not os.path.exists(path):
-    return []
-  with open(path) as f:
-    stored = json.load(f)
-  have = sw._flatten(_with_defaults(stored))  # pylint: disable=protected-access
-  want = sw._flatten(_meta(c))  # pylint: disable=protected-access
-  unread = _unread(c, stored)
-  # A longer budget continues the same run (resumed from its last checkpoint).
-  return sorted([k for k in set(have) | set(want)
-                 if have.get(k) != want.get(k) and k != "run.total_steps"
-                 and _decides(k, unread)]
-                + _env_changes(c, stored))
-
-
-def _todo(c: sw.Cell, d: str, retry_failed: bool, rerun_changed: bool = False) -> str | None:
-  """Why the cell is skipped, or None to run it."""
-  st = read_status(d)
-  diff = changed_keys(c, d)
-  if diff and not rerun_changed:
-    return (f"its configs changed since it ran ({', '.join(diff[:4])}"
-            f"{' ...' if len(diff) > 4 else ''}); --rerun-changed runs it again from scratch")
-  if diff:
-    return None
-  if st and st.get("status") == "done" and st.get("total_steps") == c.run.total_steps \
-      and os.path.exists(os.path.join(d, "final_eval.json")):
-    return "done"
-  if st and st.get("status") == "failed" and not retry_failed:
-    return f"failed earlier ({st.get('error')}); --retry-failed runs it again"
-  return None
 
 
 def _fmt_s(s: float) -> str:
@@ -364,7 +223,7 @@ def main(argv: Sequence[str]) -> None:
   else:
     for c in todo:
       d = cell_dir(out, c)
-      why = _todo(c, d, a.retry_failed, a.rerun_changed)
+      why = skip_reason(c, d, a.retry_failed, a.rerun_changed)
       if why:
         print(f"[{sweep.name}] {c.key}: skipped, {why}", flush=True)
         continue
@@ -407,7 +266,7 @@ def _run_jobs(a: argparse.Namespace, argv: Sequence[str], todo: list[sw.Cell], o
   logs = os.path.join(out, "logs")
   os.makedirs(logs, exist_ok=True)
   running: list[tuple[subprocess.Popen, Any, sw.Cell, int]] = []
-  queue = [c for c in todo if not _todo(c, cell_dir(out, c), a.retry_failed, a.rerun_changed)]
+  queue = [c for c in todo if not skip_reason(c, cell_dir(out, c), a.retry_failed, a.rerun_changed)]
   while queue or running:
     while queue and len(running) < a.jobs:
       c = queue.pop(0)
@@ -445,6 +304,6 @@ def _record_dead_worker(c: sw.Cell, d: str, code: int, before: int, log: str) ->
          "error": f"worker process exited with code {code} before recording the cell's "
                   f"outcome (log: {log})",
          "traceback": tail, "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
-  _write_status(d, **rec)
+  write_status(d, **rec)
   print(f"{c.key}: worker exited with code {code} without recording it; marked failed "
         f"(log: {log})", file=sys.stderr, flush=True)
