@@ -18,6 +18,7 @@ import pytest
 
 from sgawp_jax.training import registry as algos
 from sgawp_jax.training import loop
+from sgawp_jax.training import progress
 from sgawp_jax.training import rundir
 from sgawp_jax.cli import train as train_cli
 from sgawp_jax.learners.config import BufferConfig, LearnerConfig
@@ -245,9 +246,9 @@ def test_bad_input_gives_clear_errors(trainer):
 
 def test_progress_text_never_shows_nan():
   rows = [{"episode_reward": math.nan, "episode_cost": math.nan}]
-  s = loop._postfix(1234.0, None, rows)
+  s = progress.postfix(1234.0, None, rows)
   assert "nan" not in s.lower() and "train episodes R/C -" in s and "last eval ER/ESC -" in s
-  s = loop._postfix(10.0, (1.5, 2.0), [{"episode_reward": 3.0, "episode_cost": 4.0}])
+  s = progress.postfix(10.0, (1.5, 2.0), [{"episode_reward": 3.0, "episode_cost": 4.0}])
   assert "last eval ER/ESC 1.50/2.0" in s and "R/C 3.00/4.0" in s
 
 

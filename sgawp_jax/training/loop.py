@@ -33,10 +33,12 @@ import numpy as np
 from flax import struct
 
 from sgawp_jax.training import registry as algos
+from sgawp_jax.training import progress as prog
 from sgawp_jax.training import rundir
 from sgawp_jax.training.algorithm import Report
 from sgawp_jax.training.checkpoint import Checkpointer, leaf_paths
 from sgawp_jax.training.config import RunConfig, check_numbers, to_dict
+from sgawp_jax.training.resume import resume_run
 
 
 class TrainingDiverged(FloatingPointError):
@@ -229,77 +231,11 @@ class Trainer:
     return [b for b in out if b > self.alg.warmup_iters] or [max(last, self.alg.warmup_iters)]
 
 
-def _resume(ckpt: Checkpointer, trainer: Trainer, out: str, meta: dict[str, Any],
-            defaults: dict[str, Any], step: int | None) -> tuple[TrainState, int]:
-  """Restores `out`'s checkpoint and checks it against the requested run: its own stored
-  config (config.json may have been edited since) and metrics.csv's reach."""
-  import sys  # pylint: disable=g-import-not-at-top
-  try:
-    state, step = ckpt.restore(trainer.abstract_state(), step)
-  except FileNotFoundError as e:
-    raise ValueError(str(e)) from e
-  for s in [s for s in ckpt.steps() if s > step and s not in dict(ckpt.skipped)]:
-    kept = ckpt.set_aside(s, "replaced")  # --resume-step: the run from `step` rewrites it
-    print(f"resuming from step {step}: the later checkpoint {s} is kept as "
-          f"{os.path.basename(kept)}", file=sys.stderr)
-  for s, why in ckpt.skipped:
-    kept = ckpt.set_aside(s)
-    print(f"checkpoint at step {s} in {out} is unreadable ({why}); resuming from step "
-          f"{step} instead (the unreadable one is kept as {os.path.basename(kept)})",
-          file=sys.stderr)
-  stored = {k: ckpt.restored_meta.get(k) for k in ("algo", "config", "run", "env")}
-  diff = rundir.config_diff(stored, meta, defaults)
-  if diff:
-    raise ValueError(f"the checkpoint at step {step} in {out} was written by another run "
-                     f"config than the one requested: {'; '.join(diff)} (was config.json "
-                     "edited?); use another --out for a new run")
-  path = os.path.join(out, "metrics.csv")
-  seen = {(r["step"], r["seed"]) for r in rundir.read_csv(path)} if os.path.exists(path) else set()
-  reach = [max((st for st, sd in seen if sd == seed), default=0) for seed in trainer.seeds]
-  if min(reach) < step:
-    print(f"metrics.csv in {out} reaches step {min(reach)} only, the checkpoint step "
-          f"{step}: the rows in between are lost and the file continues from step {step}",
-          file=sys.stderr)
-  if trainer.placement:  # restored on one device; the programs expect the mesh
-    state = trainer.placement.put(state)
-  return state, step
-
-
 def _check_budget(total_steps: int, alg: Any) -> None:
   warm = alg.warmup_iters * alg.steps_per_iter
   if total_steps <= warm:
     raise ValueError(f"total_steps ({total_steps}) must exceed the algorithm's warm-up of "
                      f"{warm} env steps of random actions (learning_starts)")
-
-
-@dataclasses.dataclass
-class Timing:
-  """Wall seconds by phase (written to timing.json, printed at the end)."""
-
-  compile_s: float = 0.0
-  warmup_s: float = 0.0
-  chunks_s: float = 0.0
-  eval_s: float = 0.0
-  checkpoint_s: float = 0.0
-  log_s: float = 0.0
-  total_s: float = 0.0
-
-
-def _host_rows(trainer: Trainer, step: int, row: dict[str, Any], ev: dict[str, Any] | None,
-               sps: float, wall: float) -> list[dict[str, Any]]:
-  rows = []
-  for i, seed in enumerate(trainer.seeds):
-    r: dict[str, Any] = {"step": step, "seed": seed}
-    for k in ("episode_reward", "episode_cost"):
-      r[k] = float(row[k][i])
-    for k in ("eval_reward", "eval_cost", "eval_cost_rate"):
-      r[k] = float(ev[k][i]) if ev is not None else math.nan
-    r.update(train_cost_rate=float(row["train_cost_rate"][i]), env_steps_per_s=sps, wall_s=wall)
-    r.update({k: float(ev[k][i]) if ev is not None else math.nan
-              for k in trainer.eval_names if k not in r})
-    r.update({k: float(v[i]) for k, v in row.items() if k not in r})
-    rows.append(r)
-  return rows
 
 
 def train(run: RunConfig, algo: str = "sgawp", config: Any = None, *, env: Any = None,
@@ -343,7 +279,7 @@ def train(run: RunConfig, algo: str = "sgawp", config: Any = None, *, env: Any =
   raw = next((e for e in (getattr(alg, "raw_env", None), env, getattr(alg, "env", None))
               if e is not None), None)
   meta = run_meta(algo, alg.name, config, run, raw)
-  timing, t0 = Timing(), time.time()
+  timing, t0 = prog.Timing(), time.time()
   if resume_step is not None and not resume:
     raise ValueError("resume_step needs resume")
   state, ckpt, log = None, None, None
@@ -352,7 +288,7 @@ def train(run: RunConfig, algo: str = "sgawp", config: Any = None, *, env: Any =
     rundir.prepare(out, meta, resume=resume, overwrite=overwrite, defaults=defaults)
     ckpt = Checkpointer(os.path.join(out, "checkpoints"), run.max_to_keep, meta)
     if resume:
-      state, resume_step = _resume(ckpt, trainer, out, meta, defaults, resume_step)
+      state, resume_step = resume_run(ckpt, trainer, out, meta, defaults, resume_step)
       rundir.write_config(out, json.loads(json.dumps(meta)))  # the new total_steps, now
     log = rundir.MetricsLog(out, trainer.seeds, resume_step, tensorboard)
   elif resume:
@@ -404,7 +340,7 @@ def train(run: RunConfig, algo: str = "sgawp", config: Any = None, *, env: Any =
       ev = jax.device_get(eval_c(state, keys))
       timing.eval_s += time.time() - te
       last_eval = (float(ev["eval_reward"].mean()), float(ev["eval_cost"].mean()))
-    rows = _host_rows(trainer, step, row, ev, sps, time.time() - t0)
+    rows = prog.host_rows(trainer, step, row, ev, sps, time.time() - t0)
     tl = time.time()
     history.extend(rows)
     if log:
@@ -419,7 +355,7 @@ def train(run: RunConfig, algo: str = "sgawp", config: Any = None, *, env: Any =
       ckpt.save(step, state)
       timing.checkpoint_s += time.time() - tk
     if bar is not None:
-      bar.set_postfix_str(_postfix(sps, last_eval, rows), refresh=False)
+      bar.set_postfix_str(prog.postfix(sps, last_eval, rows), refresh=False)
       bar.update(step - before)
   if bar is not None:
     bar.close()
@@ -428,14 +364,13 @@ def train(run: RunConfig, algo: str = "sgawp", config: Any = None, *, env: Any =
     ckpt.close()
   if log:
     log.close()
-    rundir.atomic_write(os.path.join(out, "timing.json"),
-                        json.dumps(dataclasses.asdict(timing), indent=2) + "\n")
+    prog.write_timing(out, timing)
   if progress:
-    print(_timing_line(timing))
+    print(prog.timing_line(timing))
   return history
 
 
-def _stop(what: str, ckpt: Checkpointer | None, log: Any, out: str | None, timing: Timing,
+def _stop(what: str, ckpt: Checkpointer | None, log: Any, out: str | None, timing: prog.Timing,
           t0: float, bar: Any) -> None:
   """Ends a diverged run: the rows are written, nothing more is checkpointed."""
   if bar is not None:
@@ -446,30 +381,8 @@ def _stop(what: str, ckpt: Checkpointer | None, log: Any, out: str | None, timin
   if log:
     log.close()
     timing.total_s = time.time() - t0
-    rundir.atomic_write(os.path.join(out, "timing.json"),
-                        json.dumps(dataclasses.asdict(timing), indent=2) + "\n")
+    prog.write_timing(out, timing)
   kept = (f"; nothing after it was checkpointed (the newest checkpoint is step {last})"
           if last else "; no checkpoint was written")
   raise TrainingDiverged(f"training diverged: {what}{kept}. Lower the learning rates or "
                          "the scales named in the config")
-
-
-def _num(x: float, fmt: str) -> str:
-  return format(x, fmt) if math.isfinite(x) else "-"
-
-
-def _postfix(sps: float, last_eval: tuple[float, float] | None,
-             rows: list[dict[str, Any]]) -> str:
-  """`sps`, the last evaluation (ER/ESC) and the last finished training episodes."""
-  vals = [(r["episode_reward"], r["episode_cost"]) for r in rows
-          if math.isfinite(r["episode_reward"])]
-  train = (f"{sum(v[0] for v in vals) / len(vals):.2f}/{sum(v[1] for v in vals) / len(vals):.1f}"
-           if vals else "-")
-  ev = f"{_num(last_eval[0], '.2f')}/{_num(last_eval[1], '.1f')}" if last_eval else "-"
-  return f"{sps:,.0f} steps/s, last eval ER/ESC {ev}, train episodes R/C {train}"
-
-
-def _timing_line(t: Timing) -> str:
-  return (f"wall {t.total_s:.1f} s: compile {t.compile_s:.1f}, warm-up {t.warmup_s:.1f}, "
-          f"chunks {t.chunks_s:.1f}, eval {t.eval_s:.1f}, checkpoints {t.checkpoint_s:.1f}, "
-          f"logging {t.log_s:.1f}")
