@@ -14,7 +14,8 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from envs.cpu_physics import CData, CModel, CPhysics, contact_sensors_xml
+from envs.cpu_physics import CPhysics
+from envs.cpu_state import CData, CModel, contact_sensors_xml
 from envs.registry import TaskConfig
 
 
