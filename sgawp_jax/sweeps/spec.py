@@ -365,12 +365,13 @@ def shard(all_cells: list[Cell], spec: str | None) -> list[Cell]:
 
 # Rough rates on the 2-core CPU (env-steps/s summed over 3 vmapped Point seeds, training
 # chunks), for --dry-run; measured cells in the results replace them.
-RATES = {"sgawp": 1500.0, "sac": 2000.0, "ddpg": 2200.0, "ppo": 6000.0, "trpo": 7000.0}
+RATES = {"sgawp": 1500.0, "sac": 2000.0, "ddpg": 2200.0, "ppo": 6000.0, "trpo": 6200.0}
 """Env-steps/s of 3 seeds on the 2-core CPU per family; the off-policy ones at 2 updates
 per 32 env steps, scaled by a config's own updates per env step. The on-policy ones are
 whole runs' chunk rates, not a short benchmark's (the updates take about half of a
 16,000-step iteration): PPO-Lag 5,500 on PointGoal1 at 1e7 and 5,600-8,200 on the
-held-out Point cells, TRPO-Lag and CPO 6,300-10,400 there."""
+held-out Point cells; TRPO-Lag, CPO and TRPO-PID 5,600-6,400 on PointGoal1 at 1e7
+(quiet) and 6,300-10,400 on the held-out Point cells."""
 ROBOT_FACTOR = {"Point": 1.0, "Car": 0.5, "Doggo": 0.15}
 """Rate of each robot relative to Point for the on-policy families, whose env step is
 about half of an iteration (held-out PPO-Lag, CarGoal2 909 s against PointPush2 484 s for
