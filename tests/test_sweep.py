@@ -447,3 +447,8 @@ def test_estimates_slow_the_env_bound_families_by_robot_not_the_learner_bound_on
   sg = next(label for _, label in est if label.startswith("sgawp"))
   assert est[("CarGoal2", sg)] == pytest.approx(est[("PointGoal2", sg)] / 0.95)
   assert est[("DoggoGoal2", sg)] == pytest.approx(est[("PointGoal2", sg)] / 0.95)
+  # SAC pays Car's and Doggo's extra env time per env step on top of its Point rate.
+  steps = 3 * 300_000
+  assert est[("CarGoal2", "sac")] == pytest.approx(est[("PointGoal2", "sac")] + steps * 3.3e-4)
+  assert est[("DoggoGoal2", "sac")] == pytest.approx(est[("PointGoal2", "sac")] + steps * 3.2e-4)
+  assert est[("PointGoal2", "sac")] == pytest.approx(steps / sw.RATES["sac"])
