@@ -10,12 +10,15 @@ import os
 import shutil
 import subprocess
 import sys
+import time
 
 import pytest
 
+from sgawp_jax.analysis import tables
 from sgawp_jax.training import rundir
 from sgawp_jax.sweeps import spec as sw
 from sgawp_jax.sweeps import runner as sweep_run
+from sgawp_jax.sweeps import stored
 from sgawp_jax.sgawp.config import SGAWPConfig
 import sweep_helpers
 
@@ -183,12 +186,15 @@ def test_interrupted_cell_resumes_from_its_checkpoint(tiny, tmp_path, capsys):
   # As a kill after the 768-step checkpoint leaves it: rows past it, no final files.
   shutil.rmtree(os.path.join(d, "checkpoints", "1024"))
   os.remove(os.path.join(d, "final_eval.json"))
+  started = time.strftime("%Y-%m-%dT%H:%M:%S%z", time.localtime(time.time() - 3600))
   with open(d + ".status.json", "w") as f:
-    json.dump({"status": "running"}, f)
+    json.dump({"status": "running", "started": started}, f)
   sweep_run.main([tiny["file"], "--out", out, "--envs", "fake:PointMass", "--algos", label,
                   "--no-reuse"])
   st = sweep_run.read_status(d)
   assert st["status"] == "done" and st["resumed"] is True, st
+  # The killed attempt's time counts, to its last metrics row.
+  assert st["previous_wall_s"] == pytest.approx(want[-1]["wall_s"]) and want[-1]["wall_s"] > 0
   got = rundir.read_csv(os.path.join(d, "metrics.csv"))
   assert [r["step"] for r in got] == [r["step"] for r in want]
   # Resumed from 768 steps, the last rows equal the uninterrupted run's.
@@ -452,3 +458,22 @@ def test_estimates_slow_the_env_bound_families_by_robot_not_the_learner_bound_on
   assert est[("CarGoal2", "sac")] == pytest.approx(est[("PointGoal2", "sac")] + steps * 3.3e-4)
   assert est[("DoggoGoal2", "sac")] == pytest.approx(est[("PointGoal2", "sac")] + steps * 3.2e-4)
   assert est[("PointGoal2", "sac")] == pytest.approx(steps / sw.RATES["sac"])
+
+
+def test_a_killed_attempt_counts_its_wall_time_to_its_last_metrics_row(tmp_path):
+  d = str(tmp_path)
+  with open(os.path.join(d, "metrics.csv"), "w") as f:
+    f.write("step,seed,wall_s\n0,0,5.0\n0,1,5.0\n100,0,42.5\n100,1,42.5\n")
+  at = lambda dt: time.strftime("%Y-%m-%dT%H:%M:%S%z", time.localtime(time.time() + dt))
+  assert stored.attempt_wall_s(d, {"status": "running", "started": at(-60)}) == 42.5
+  assert stored.attempt_wall_s(d, {"status": "failed", "wall_s": 7.0}) == 7.0
+  # Started after the file's last write: the attempt wrote no row of its own.
+  assert stored.attempt_wall_s(d, {"status": "running", "started": at(3600)}) == 0.0
+  assert stored.attempt_wall_s(d, {"status": "running"}) == 0.0
+  assert stored.attempt_wall_s(str(tmp_path / "none"), {"started": at(-60)}) == 0.0
+
+
+def test_tables_give_a_resumed_cell_the_wall_time_of_all_its_attempts():
+  assert tables._total_wall_s({"wall_s": 60.0, "previous_wall_s": 30.0}) == 90.0
+  assert tables._total_wall_s({"wall_s": 60.0}) == 60.0
+  assert tables._total_wall_s({"status": "pending"}) is None

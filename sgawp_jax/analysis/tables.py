@@ -105,9 +105,16 @@ def seed_values(run_dir: str) -> dict[str, Any]:
           "steps": max((r["step"] for r in rows), default=0)}
 
 
+def _total_wall_s(cell: dict[str, Any]) -> float | None:
+  """A cell's wall time over all its attempts (a resumed cell's earlier ones included)."""
+  if cell.get("wall_s") is None:
+    return None
+  return float(cell["wall_s"]) + float(cell.get("previous_wall_s") or 0.0)
+
+
 def collect(sweep_dir: str) -> list[dict[str, Any]]:
   """One record per finished-or-partial cell with a metrics.csv: mean and std per
-  quantity, plus the cell's wall time from its status."""
+  quantity, plus the cell's wall time over all its attempts, from its status."""
   out = []
   for c in _cells(sweep_dir):
     d = os.path.join(sweep_dir, c["env"], c["label"])
@@ -116,7 +123,7 @@ def collect(sweep_dir: str) -> list[dict[str, Any]]:
     v = seed_values(d)
     rec: dict[str, Any] = {"env": c["env"], "algo": c["label"], "status": c.get("status"),
                            "seeds": len(v["seeds"]), "steps": v["steps"],
-                           "exact": v["exact"], "wall_s": c.get("wall_s"),
+                           "exact": v["exact"], "wall_s": _total_wall_s(c),
                            "machine": c.get("machine")}
     for k in ("train_reward", "train_cost", "final_reward", "final_cost", "train_episodes",
               "last_reward", "last_cost"):

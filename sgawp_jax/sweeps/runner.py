@@ -39,8 +39,9 @@ from typing import Any, Sequence
 from sgawp_jax.training import rundir
 from sgawp_jax.sweeps import spec as sw
 from sgawp_jax.sweeps.lock import LOCK_STALE_S, Watchdog, _side, acquire, release  # noqa: F401
-from sgawp_jax.sweeps.stored import (cell_dir, changed_keys, find_reusable, last_checkpoint,
-                                     read_status, skip_reason, write_status)
+from sgawp_jax.sweeps.stored import (attempt_wall_s, cell_dir, changed_keys, find_reusable,
+                                     last_checkpoint, read_status, skip_reason,
+                                     write_status)
 
 
 def run_cell(cell: sw.Cell, d: str, final_episodes: int, *, progress: bool = False,
@@ -56,8 +57,8 @@ def run_cell(cell: sw.Cell, d: str, final_episodes: int, *, progress: bool = Fal
               seeds=cell.run.seeds, total_steps=cell.run.total_steps,
               host=socket.gethostname(), machine=rundir.machine(), started=time.strftime("%Y-%m-%dT%H:%M:%S%z"),
               code=rundir.code_version(), attempt=prev.get("attempt", 0) + 1,
-              previous_wall_s=prev.get("wall_s", 0.0) + prev.get("previous_wall_s", 0.0)
-              if prev.get("status") != "done" else 0.0)
+              previous_wall_s=attempt_wall_s(d, prev) + (prev.get("previous_wall_s") or 0.0)
+              if prev and prev.get("status") != "done" else 0.0)
   write_status(d, status="running", **base)
   if reuse_from is not None:  # same configs ran elsewhere: copy, do not recompute
     if os.path.exists(d):

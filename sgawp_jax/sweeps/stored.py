@@ -15,11 +15,14 @@ sweep; `skip_reason` says why a cell is not run.
 
 from __future__ import annotations
 
+import datetime
 import functools
 import glob
 import json
 import os
 from typing import Any
+
+import numpy as np
 
 from sgawp_jax.training import rundir
 from sgawp_jax.sweeps import spec as sw
@@ -36,6 +39,24 @@ def read_status(d: str) -> dict[str, Any] | None:
       return json.load(f)
   except (FileNotFoundError, json.JSONDecodeError):
     return None
+
+
+def attempt_wall_s(d: str, status: dict[str, Any]) -> float:
+  """Wall seconds the attempt behind `status` used. One killed before it wrote its end
+  (status still "running", no `wall_s`) counts to its last metrics row (the loop's
+  `wall_s` column restarts with each attempt), 0 where it wrote no row."""
+  if status.get("wall_s") is not None:
+    return float(status["wall_s"])
+  path = os.path.join(d, "metrics.csv")
+  try:
+    started = datetime.datetime.strptime(status["started"], "%Y-%m-%dT%H:%M:%S%z")
+    if os.path.getmtime(path) < started.timestamp():
+      return 0.0  # the file is older than the attempt: it wrote no row
+    rows = rundir.read_csv(path)
+  except (KeyError, TypeError, ValueError, OSError):
+    return 0.0
+  walls = [r["wall_s"] for r in rows if np.isfinite(r.get("wall_s", np.nan))]
+  return float(walls[-1]) if walls else 0.0
 
 
 def write_status(d: str, **status: Any) -> None:
