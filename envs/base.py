@@ -20,6 +20,14 @@ from envs.robots import ROBOTS
 from envs.robots.common import yaw_quat
 from envs.types import Layout, State
 
+MAX_ABS_QVEL = 1e3
+"""Joint speeds (rad/s or m/s) past which a step counts as a physics blow-up. MuJoCo
+itself warns only past 1e10, and the steps just before its warning can be finite but
+huge: DoggoButton2 under the C backend stored next observations of 1e7-1e8 one step
+before MuJoCo's warning, which diverged an off-policy critic. A trained Doggo's hinge
+speeds stay under ~60 rad/s (99.9th percentile of 600k stored transitions); no robot
+or object of the suite moves near 1e3."""
+
 
 
 class SafetyEnv:
@@ -36,7 +44,8 @@ class SafetyEnv:
   replaced by 0 (documented choice: a NaN action must never reach the physics).
   The step cost is the 0/1 indicator of any constrained term; raw terms are in
   `metrics["cost/<term>"]`. `terminated` marks a failed goal resample or a physics
-  blow-up (then `info["physics_error"]` is True and the state is kept finite); the
+  blow-up (a non-finite state or a joint speed past `MAX_ABS_QVEL`; then
+  `info["physics_error"]` is True and the state is kept finite); the
   time limit is the episode wrapper's job (`envs.wrappers`).
   """
 
@@ -213,11 +222,14 @@ class SafetyEnv:
     """Writes slots back, counts contacts, then reward, cost and obs."""
     cfg, sc = self.cfg, self.scene
     info = dict(state.info, button_slot_idx=aux["button_slot_idx"])
-    # A blow-up ends this env's episode only; its state stays the last finite one (with
-    # non-finite entries zeroed, in case the state it stepped from was already broken).
-    finite = jnp.all(jnp.isfinite(new_data.qpos)) & jnp.all(jnp.isfinite(new_data.qvel))
-    new_data = jax.tree.map(lambda n, o: jnp.where(finite, n, _finite_or_zero(o)),
-                            new_data, data)
+    # A blow-up (non-finite, or finite but past MAX_ABS_QVEL) ends this env's episode
+    # only; its state stays the last sound one (non-finite entries and speeds past the
+    # bound zeroed, in case the state it stepped from was already broken).
+    finite = (jnp.all(jnp.isfinite(new_data.qpos)) & jnp.all(jnp.isfinite(new_data.qvel))
+              & jnp.all(jnp.abs(new_data.qvel) <= MAX_ABS_QVEL))
+    old = jax.tree.map(_finite_or_zero, data)
+    old = old.replace(qvel=jnp.where(jnp.abs(old.qvel) <= MAX_ABS_QVEL, old.qvel, 0.0))
+    new_data = jax.tree.map(lambda n, o: jnp.where(finite, n, o), new_data, old)
 
     # Write slot states back; vases outside the slots are at rest.
     vase_idx = aux["vase_idx"]

@@ -9,7 +9,7 @@ import pytest
 
 import envs
 from conftest import NUM_ENVS, SHORT_EPISODE, _traced_once, float_leaves_finite
-from envs import registry
+from envs import base as envs_base, registry
 
 POINT = ["PointGoal0", "PointGoal1", "PointGoal2", "PointButton0", "PointButton1",
          "PointButton2", "PointPush0", "PointPush1", "PointPush2"]
@@ -268,7 +268,7 @@ def test_non_finite_actions_act_as_zero_and_out_of_range_is_clipped(envcache):
   same(c.step(state, jnp.array([5.0, -9.0])), c.step(state, jnp.array([1.0, -1.0])))
 
 
-@pytest.mark.parametrize("bad", [np.nan, np.inf, 1e10])
+@pytest.mark.parametrize("bad", [np.nan, np.inf, 1e10, 1e5])  # 1e5: finite, MuJoCo silent
 def test_physics_blow_up_ends_the_episode_with_a_flag(bad, envcache):
   c = envcache.get("PointGoal0")
   state = c.reset(KEY)
@@ -279,6 +279,8 @@ def test_physics_blow_up_ends_the_episode_with_a_flag(bad, envcache):
   assert float(s.metrics["cost/exception"]) == 1.0
   # What comes back is finite: a learner can store it without NaN reaching its targets.
   assert float_leaves_finite(s), "non-finite state after a physics error"
+  assert float(jnp.max(jnp.abs(s.data.qvel))) <= envs_base.MAX_ABS_QVEL
+  assert float(jnp.max(jnp.abs(s.obs))) < 1e3, "a blown-up state's observation came back"
   ok = c.step(state, jnp.zeros(2))
   assert not bool(ok.info["physics_error"]) and not bool(ok.terminated)
 
