@@ -29,7 +29,6 @@ speeds stay under ~60 rad/s (99.9th percentile of 600k stored transitions); no r
 or object of the suite moves near 1e3."""
 
 
-
 class SafetyEnv:
   """A Safety-Gym navigation task on MJX (JAX backend).
 
