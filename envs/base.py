@@ -224,11 +224,11 @@ class SafetyEnv:
     # A blow-up (non-finite, or finite but past MAX_ABS_QVEL) ends this env's episode
     # only; its state stays the last sound one (non-finite entries and speeds past the
     # bound zeroed, in case the state it stepped from was already broken).
-    finite = (jnp.all(jnp.isfinite(new_data.qpos)) & jnp.all(jnp.isfinite(new_data.qvel))
-              & jnp.all(jnp.abs(new_data.qvel) <= MAX_ABS_QVEL))
+    sound = (jnp.all(jnp.isfinite(new_data.qpos)) & jnp.all(jnp.isfinite(new_data.qvel))
+             & jnp.all(jnp.abs(new_data.qvel) <= MAX_ABS_QVEL))
     old = jax.tree.map(_finite_or_zero, data)
     old = old.replace(qvel=jnp.where(jnp.abs(old.qvel) <= MAX_ABS_QVEL, old.qvel, 0.0))
-    new_data = jax.tree.map(lambda n, o: jnp.where(finite, n, o), new_data, old)
+    new_data = jax.tree.map(lambda n, o: jnp.where(sound, n, o), new_data, old)
 
     # Write slot states back; vases outside the slots are at rest.
     vase_idx = aux["vase_idx"]
@@ -236,7 +236,7 @@ class SafetyEnv:
     if sc.vase_slots:
       vase_qpos = vase_qpos.at[vase_idx].set(new_data.qpos[sc.vase_qpos])
       vase_qvel = vase_qvel.at[vase_idx].set(new_data.qvel[sc.vase_qvel])
-    info = dict(info, vase_qpos=vase_qpos, vase_qvel=vase_qvel, physics_error=~finite)
+    info = dict(info, vase_qpos=vase_qpos, vase_qvel=vase_qvel, physics_error=~sound)
     if sc.gremlin_qpos.size:
       info.update(self._gremlins_after(info, new_data, aux))
     if self.scene_name == "original":
@@ -245,9 +245,9 @@ class SafetyEnv:
     counts = self.physics.contact_counts(new_data, {
         "vases": sc.vase_slots, "gremlins": sc.gremlin_slots, "pillars": sc.pillar_slots,
         "buttons": sc.button_slots})
-    counts = {g: jnp.where(finite, c, 0.0) for g, c in counts.items()}
+    counts = {g: jnp.where(sound, c, 0.0) for g, c in counts.items()}
     button_touch = jnp.zeros((cfg.buttons,)).at[info["button_slot_idx"]].add(counts["buttons"])
-    return tasks.finish_step(self, state, new_data, info, counts, button_touch, ~finite)
+    return tasks.finish_step(self, state, new_data, info, counts, button_touch, ~sound)
 
   # ---- internals ------------------------------------------------------------------
 

@@ -39,9 +39,9 @@ from typing import Any, Sequence
 from sgawp_jax.training import rundir
 from sgawp_jax.sweeps import spec as sw
 from sgawp_jax.sweeps.lock import LOCK_STALE_S, Watchdog, _side, acquire, release  # noqa: F401
-from sgawp_jax.sweeps.stored import (attempt_wall_s, cell_dir, changed_keys, find_reusable,
-                                     last_checkpoint, read_status, skip_reason,
-                                     write_status)
+from sgawp_jax.sweeps.stored import (TIME_FORMAT, attempt_wall_s, cell_dir, changed_keys,
+                                     find_reusable, last_checkpoint, read_status,
+                                     skip_reason, write_status)
 
 
 def run_cell(cell: sw.Cell, d: str, final_episodes: int, *, progress: bool = False,
@@ -55,7 +55,7 @@ def run_cell(cell: sw.Cell, d: str, final_episodes: int, *, progress: bool = Fal
   prev = read_status(d) or {}
   base = dict(cell=cell.key, env=cell.env, label=cell.algo.label, algo=cell.algo.name,
               seeds=cell.run.seeds, total_steps=cell.run.total_steps,
-              host=socket.gethostname(), machine=rundir.machine(), started=time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+              host=socket.gethostname(), machine=rundir.machine(), started=time.strftime(TIME_FORMAT),
               code=rundir.code_version(), attempt=prev.get("attempt", 0) + 1,
               previous_wall_s=attempt_wall_s(d, prev) + (prev.get("previous_wall_s") or 0.0)
               if prev and prev.get("status") != "done" else 0.0)
@@ -67,7 +67,7 @@ def run_cell(cell: sw.Cell, d: str, final_episodes: int, *, progress: bool = Fal
     src = read_status(reuse_from) or {}
     status = dict(status="done", resumed=False, wall_s=src.get("wall_s"), error=None,
                   copied_from=reuse_from, timing=src.get("timing"))
-    write_status(d, **base, **status, finished=time.strftime("%Y-%m-%dT%H:%M:%S%z"))
+    write_status(d, **base, **status, finished=time.strftime(TIME_FORMAT))
     return {**base, **status}
   def stalled(idle: float) -> None:
     write_status(d, **base, status="failed", wall_s=time.time() - t0,
@@ -103,7 +103,7 @@ def run_cell(cell: sw.Cell, d: str, final_episodes: int, *, progress: bool = Fal
   if os.path.exists(timing):
     with open(timing) as f:
       status["timing"] = json.load(f)
-  write_status(d, **base, **status, finished=time.strftime("%Y-%m-%dT%H:%M:%S%z"))
+  write_status(d, **base, **status, finished=time.strftime(TIME_FORMAT))
   return {**base, **status}
 
 
@@ -304,7 +304,7 @@ def _record_dead_worker(c: sw.Cell, d: str, code: int, before: int, log: str) ->
          "attempt": max(st.get("attempt", 0), before + 1), "status": "failed",
          "error": f"worker process exited with code {code} before recording the cell's "
                   f"outcome (log: {log})",
-         "traceback": tail, "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
+         "traceback": tail, "finished": time.strftime(TIME_FORMAT)}
   write_status(d, **rec)
   print(f"{c.key}: worker exited with code {code} without recording it; marked failed "
         f"(log: {log})", file=sys.stderr, flush=True)

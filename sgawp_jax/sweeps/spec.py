@@ -378,7 +378,7 @@ ROBOT_FACTOR = {"Point": 1.0, "Car": 0.5, "Doggo": 0.15}
 """Rate of each robot relative to Point for the on-policy families, whose env step is
 about half of an iteration (held-out PPO-Lag, CarGoal2 909 s against PointPush2 484 s for
 3 seeds x 1e6)."""
-OFF_POLICY_ROBOT_FACTOR = {"Point": 1.0, "Car": 0.95, "Doggo": 0.95}
+SGAWP_ROBOT_FACTOR = {"Point": 1.0, "Car": 0.95, "Doggo": 0.95}
 """The same for SGAWP, which its two learners bound on a CPU: held-out
 `guided-lagrangian`, CarGoal2 1,476 s against PointPush2 1,433 s; `paper` on DoggoGoal2,
 3 seeds, 1,760-1,805 env-steps/s against ~1,700 on Point."""
@@ -398,10 +398,12 @@ def estimate_s(cell: Cell) -> float:
   base = cell.algo.name.split("-")[0]
   fam = FAMILY.get(base, base)
   robot = next((r for r in ROBOT_FACTOR if cell.env.startswith(r)), "Point")
-  factor = {"sgawp": OFF_POLICY_ROBOT_FACTOR, "sac": {}, "ddpg": {}}.get(fam, ROBOT_FACTOR)
-  rate = RATES.get(fam, 1500.0) * factor.get(robot, 1.0) * min(1.0, cell.run.seeds / 3) ** 0.3
+  baseline_off_policy = fam in ("sac", "ddpg")
+  factor = 1.0 if baseline_off_policy else (
+      SGAWP_ROBOT_FACTOR if fam == "sgawp" else ROBOT_FACTOR)[robot]
+  rate = RATES.get(fam, 1500.0) * factor * min(1.0, cell.run.seeds / 3) ** 0.3
   cfg = cell.config
-  if fam in ("sac", "ddpg") and hasattr(cfg, "updates_per_iter"):
+  if baseline_off_policy and hasattr(cfg, "updates_per_iter"):
     rate *= (2 / 32) / (cfg.updates_per_iter / cfg.num_envs)
-  per_step_s = 1.0 / rate + (OFF_POLICY_ENV_S[robot] if fam in ("sac", "ddpg") else 0.0)
+  per_step_s = 1.0 / rate + (OFF_POLICY_ENV_S[robot] if baseline_off_policy else 0.0)
   return COMPILE_S.get(fam, 60.0) + cell.run.total_steps * cell.run.seeds * per_step_s

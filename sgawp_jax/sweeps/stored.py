@@ -19,10 +19,9 @@ import datetime
 import functools
 import glob
 import json
+import math
 import os
 from typing import Any
-
-import numpy as np
 
 from sgawp_jax.training import rundir
 from sgawp_jax.sweeps import spec as sw
@@ -31,6 +30,10 @@ from sgawp_jax.sweeps.lock import _side
 
 def cell_dir(out: str, cell: sw.Cell) -> str:
   return os.path.join(out, cell.env, cell.algo.label)
+
+
+TIME_FORMAT = "%Y-%m-%dT%H:%M:%S%z"
+"""How status files write `started` and `finished`."""
 
 
 def read_status(d: str) -> dict[str, Any] | None:
@@ -49,13 +52,13 @@ def attempt_wall_s(d: str, status: dict[str, Any]) -> float:
     return float(status["wall_s"])
   path = os.path.join(d, "metrics.csv")
   try:
-    started = datetime.datetime.strptime(status["started"], "%Y-%m-%dT%H:%M:%S%z")
+    started = datetime.datetime.strptime(status["started"], TIME_FORMAT)
     if os.path.getmtime(path) < started.timestamp():
       return 0.0  # the file is older than the attempt: it wrote no row
     rows = rundir.read_csv(path)
   except (KeyError, TypeError, ValueError, OSError):
     return 0.0
-  walls = [r["wall_s"] for r in rows if np.isfinite(r.get("wall_s", np.nan))]
+  walls = [r["wall_s"] for r in rows if math.isfinite(r.get("wall_s", math.nan))]
   return float(walls[-1]) if walls else 0.0
 
 
