@@ -291,8 +291,10 @@ def test_identical_cell_in_a_sibling_sweep_is_copied(tiny, capsys):
   out = os.path.join(os.path.dirname(tiny["out"]), "tiny2")
   sweep_run.main([path, "--out", out, "--algos", "sgawp-DDPG-SPDDPG"])
   st = sweep_run.read_status(os.path.join(out, "fake:PointMass", "sgawp-DDPG-SPDDPG"))
-  assert st["status"] == "done" and st["copied_from"].endswith(
-      os.path.join("tiny", "fake:PointMass", "sgawp-DDPG-SPDDPG"))
+  src = sweep_run.read_status(os.path.join(tiny["out"], "fake:PointMass", "sgawp-DDPG-SPDDPG"))
+  assert st["status"] == "done"
+  assert st["copied_from"] == os.path.join("tiny", "fake:PointMass", "sgawp-DDPG-SPDDPG")
+  assert (st["code"], st["started"], st["wall_s"]) == (src["code"], src["started"], src["wall_s"])
 
 
 def test_jobs_run_cells_in_worker_processes(tiny, tmp_path):
@@ -386,8 +388,8 @@ def test_a_cell_run_before_a_config_field_existed_is_still_reused(tiny):
   finally:  # other tests of the module look for siblings of `tiny` too
     shutil.rmtree(os.path.join(root, "old"))
   st = sweep_run.read_status(os.path.join(out, "fake:PointMass", "sgawp-DDPG-SPDDPG"))
-  assert st["status"] == "done" and st["copied_from"].endswith(
-      os.path.join("old", "fake:PointMass", "sgawp-DDPG-SPDDPG"))
+  assert st["status"] == "done"
+  assert st["copied_from"] == os.path.join("old", "fake:PointMass", "sgawp-DDPG-SPDDPG")
 
 
 def test_method_ablation_file_reproduces_the_earlier_presets_and_the_sweep_limit():

@@ -65,10 +65,19 @@ def run_cell(cell: sw.Cell, d: str, final_episodes: int, *, progress: bool = Fal
       shutil.rmtree(d)
     shutil.copytree(reuse_from, d)
     src = read_status(reuse_from) or {}
+    # The numbers are the source's: keep its code, host and times, and name the run that
+    # made them (a copy's own source when copied twice) relative to the results root, so
+    # that a committed status file holds no path of this machine.
+    root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(d))))
+    made = {k: src[k] for k in ("host", "machine", "started", "code") if src.get(k)}
     status = dict(status="done", resumed=False, wall_s=src.get("wall_s"), error=None,
-                  copied_from=reuse_from, timing=src.get("timing"))
-    write_status(d, **base, **status, finished=time.strftime(TIME_FORMAT))
-    return {**base, **status}
+                  previous_wall_s=src.get("previous_wall_s") or 0.0,
+                  copied_from=src.get("copied_from")
+                  or os.path.relpath(os.path.abspath(reuse_from), root),
+                  copied=time.strftime(TIME_FORMAT), timing=src.get("timing"))
+    rec = {**base, **made, **status, "finished": src.get("finished") or status["copied"]}
+    write_status(d, **rec)
+    return rec
   def stalled(idle: float) -> None:
     write_status(d, **base, status="failed", wall_s=time.time() - t0,
                   error=f"stalled: no metrics row for {idle:.0f} s (--stall-timeout)")
