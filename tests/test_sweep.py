@@ -290,6 +290,7 @@ def test_identical_cell_in_a_sibling_sweep_is_copied(tiny, capsys):
   path = sweep_helpers.write_file(os.path.dirname(tiny["file"]), text, "tiny2.toml")
   out = os.path.join(os.path.dirname(tiny["out"]), "tiny2")
   sweep_run.main([path, "--out", out, "--algos", "sgawp-DDPG-SPDDPG"])
+  assert "(copied from tiny/fake:PointMass/sgawp-DDPG-SPDDPG)" in capsys.readouterr().out
   st = sweep_run.read_status(os.path.join(out, "fake:PointMass", "sgawp-DDPG-SPDDPG"))
   src = sweep_run.read_status(os.path.join(tiny["out"], "fake:PointMass", "sgawp-DDPG-SPDDPG"))
   assert st["status"] == "done"

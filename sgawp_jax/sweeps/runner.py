@@ -251,6 +251,7 @@ def main(argv: Sequence[str]) -> None:
       finally:
         release(d)
       print(f"[{sweep.name}] {c.key}: {st['status']} in {_fmt_s(st['wall_s'])}"
+            + (f" (copied from {st['copied_from']})" if st.get("copied_from") else "")
             + (f": {st['error']}" if st.get("error") else ""), flush=True)
       write_manifest(out, sweep, grid)
   man = write_manifest(out, sweep, grid)
