@@ -16,6 +16,7 @@ import pytest
 
 from sgawp_jax.analysis import tables
 from sgawp_jax.training import rundir
+from sgawp_jax.sweeps import estimate
 from sgawp_jax.sweeps import spec as sw
 from sgawp_jax.sweeps import runner as sweep_run
 from sgawp_jax.sweeps import stored
@@ -443,14 +444,14 @@ def test_heldout_file_judges_the_method_unchanged_on_untuned_envs_and_seeds():
 
 def test_estimates_time_each_algorithm_like_its_family():
   s = sw.load(os.path.join(REPO, "experiments", "heldout.toml"))
-  est = {c.algo.label: sw.estimate_s(c) for c in sw.cells(s, envs=["PointButton2"])}
+  est = {c.algo.label: estimate.estimate_s(c) for c in sw.cells(s, envs=["PointButton2"])}
   assert est["cpo"] == pytest.approx(est["trpo-lag"])  # CPO steps like TRPO
   assert est["ppo-lag"] < est["guided-lagrangian"] < est["sac-lag"]
 
 
 def test_estimates_slow_the_env_bound_families_by_robot_not_the_learner_bound_ones():
   s = sw.load(os.path.join(REPO, "experiments", "main.toml"))
-  est = {(c.env, c.algo.label): sw.estimate_s(c) - sw.COMPILE_S[c.algo.name.split("-")[0]]
+  est = {(c.env, c.algo.label): estimate.estimate_s(c) - estimate.COMPILE_S[c.algo.name.split("-")[0]]
          for c in sw.cells(s, envs=["PointGoal2", "CarGoal2", "DoggoGoal2"])}
   assert est[("CarGoal2", "ppo")] == pytest.approx(2 * est[("PointGoal2", "ppo")])
   sg = next(label for _, label in est if label.startswith("sgawp"))
@@ -460,7 +461,7 @@ def test_estimates_slow_the_env_bound_families_by_robot_not_the_learner_bound_on
   steps = 3 * 300_000
   assert est[("CarGoal2", "sac")] == pytest.approx(est[("PointGoal2", "sac")] + steps * 3.3e-4)
   assert est[("DoggoGoal2", "sac")] == pytest.approx(est[("PointGoal2", "sac")] + steps * 3.2e-4)
-  assert est[("PointGoal2", "sac")] == pytest.approx(steps / sw.RATES["sac"])
+  assert est[("PointGoal2", "sac")] == pytest.approx(steps / estimate.RATES["sac"])
 
 
 def test_a_killed_attempt_counts_its_wall_time_to_its_last_metrics_row(tmp_path):

@@ -38,6 +38,7 @@ from typing import Any, Sequence
 
 from sgawp_jax.training import rundir
 from sgawp_jax.sweeps import spec as sw
+from sgawp_jax.sweeps.estimate import estimate_s
 from sgawp_jax.sweeps.lock import LOCK_STALE_S, Watchdog, _side, acquire, release  # noqa: F401
 from sgawp_jax.sweeps.stored import (TIME_FORMAT, attempt_wall_s, cell_dir, changed_keys,
                                      find_reusable, last_checkpoint, read_status,
@@ -167,12 +168,12 @@ def dry_run(sweep: sw.Sweep, todo: list[sw.Cell], out: str) -> None:
   for c in todo:
     st = read_status(cell_dir(out, c)) or {}
     status = "changed" if changed_keys(c, cell_dir(out, c)) else st.get("status", "pending")
-    est = sw.estimate_s(c)
+    est = estimate_s(c)
     total += 0.0 if status == "done" else est
     print(f"{c.index:3d}  {c.key:42s} {c.run.seeds:5d} {c.run.total_steps:11,d} "
           f"{_fmt_s(est):>9s}  {status}")
   print(f"estimated wall time of what is left, one job: {_fmt_s(total)} (2-core CPU rates, "
-        "sgawp_jax.sweeps.spec.RATES)")
+        "sgawp_jax.sweeps.estimate.RATES)")
 
 
 def parse(argv: Sequence[str]) -> argparse.Namespace:
