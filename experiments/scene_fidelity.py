@@ -13,6 +13,15 @@ ESC within 2 standard errors of the gap and within 15 %, ER within 10 %.
 The table is appended to (one row per run), so several runs can be measured one by one;
 `table.md` beside it shows the latest row of each run (`--markdown` rewrites it alone).
 
+    python experiments/scene_fidelity.py RUN_DIR --terms [--episodes 100]
+        [--set vase_slots=0 ...]
+
+`--terms`: the same evaluation per cost term instead (table unchanged): per scene, the
+mean per-episode cost of each term and the steps it is non-zero, so that a trained
+policy's gap can be traced to its object group; `--set FIELD=VALUE` changes a
+`TaskConfig` field of the project's scene (one simplification switched off, e.g.
+`vase_slots=0`: every vase in the physics).
+
     python experiments/scene_fidelity.py --scripted PointButton1 [--target goal|gremlin]
         [--episodes 50] [--steps 1000]
 
@@ -25,6 +34,7 @@ on which each cost term is non-zero, so a gap can be traced to its object group.
 from __future__ import annotations
 
 import argparse
+import ast
 import csv
 import math
 import os
@@ -37,7 +47,7 @@ import numpy as np
 
 import envs
 from envs import tasks
-from sgawp_jax.training import config, evaluation, registry, rundir
+from sgawp_jax.training import algorithm, config, evaluation, registry, rundir
 
 FIELDS = ["run", "env", "algo", "name", "step", "seeds", "episodes",
           "er_default", "er_default_se", "esc_default", "esc_default_se",
@@ -84,6 +94,45 @@ def measure(run_dir: str, episodes: int) -> dict:
           "esc_original": esc_o, "esc_original_se": esc_o_se, "er_gap_pct": er_gap,
           "esc_gap_pct": esc_gap, "esc_gap_se": gap_se, "faithful": faithful,
           "wall_s": time.time() - t0, "code": rundir.code_version()}
+
+
+def cost_terms(run_dir: str, episodes: int, overrides: dict | None = None
+               ) -> dict[str, dict[str, tuple[float, float]]]:
+  """Per scene (`"default"`, `"original"`): `{"cost/<term>": (mean cost per episode, mean
+  steps per episode with the term > 0)}` of the run's deterministic evaluated policy on
+  `episodes` episodes per seed, the layouts `measure` uses, and `"cost"`: the step cost
+  (the indicator of any constrained term), whose per-episode mean is `measure`'s ESC;
+  `overrides` replace `TaskConfig` fields of the project's scene."""
+  trainer, state, meta = evaluation.load_trainer(run_dir, eval_episodes=episodes)
+  name, keys = trainer.run.env, trainer.eval_keys(meta["step"] + 1)
+  spec = registry.get(meta["algo"])
+  cfg = config.from_dict(spec.config_type, meta["config"])
+  out = {}
+  for scene, label in (("mjx", "default"), ("original", "original")):
+    kw = dict(overrides or {}) if scene == "mjx" else {}
+    alg = spec.build(envs.make(name, backend="mujoco", scene=scene, **kw), cfg,
+                     episode_length=trainer.run.episode_length, eval_episodes=episodes)
+    act, params = evaluation.policies(alg, state.alg)["eval"]
+    names = sorted(k for k in algorithm.reset_flat(alg.env, keys[:1], 1).metrics
+                   if k.startswith("cost/"))
+
+    def run(params, keys, alg=alg, act=act, names=names):
+      def body(c, _):
+        s, alive, tot, steps = c
+        n = algorithm.step_flat(alg.env, s, jax.vmap(act)(params, s.obs))  # [S, M, ...]
+        on = alive.astype(jnp.float32)
+        v = jnp.stack([n.metrics[k] for k in names] + [n.cost])  # [T + 1, S, M]
+        return (n, alive & ~n.done, tot + on * v, steps + on * (v > 0)), None
+
+      z = jnp.zeros((len(names) + 1, keys.shape[0], episodes), jnp.float32)
+      alive = jnp.ones((keys.shape[0], episodes), bool)
+      init = (algorithm.reset_flat(alg.env, keys, episodes), alive, z, z)
+      (_, _, tot, steps), _ = jax.lax.scan(body, init, None, evaluation.episode_length(alg))
+      return tot.mean((1, 2)), steps.mean((1, 2))
+
+    tot, steps = jax.device_get(jax.jit(run)(params, keys))
+    out[label] = {k: (float(t), float(n)) for k, t, n in zip(names + ["cost"], tot, steps)}
+  return out
 
 
 def write_markdown(table_csv: str) -> str:
@@ -163,11 +212,27 @@ def main(argv: list[str] | None = None) -> None:
   p.add_argument("--scripted", metavar="ENV", help="a scripted controller on ENV instead")
   p.add_argument("--target", choices=("goal", "gremlin"), default="goal")
   p.add_argument("--steps", type=int, default=1000, help="steps per scripted episode")
+  p.add_argument("--terms", action="store_true",
+                 help="print each cost term per scene instead of adding table rows")
+  p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                 help="with --terms: a TaskConfig field of the project's scene")
   p.add_argument("--markdown", action="store_true",
                  help="only (re)write table.md from --out's rows")
   a = p.parse_args(argv)
   if a.episodes < 2:
     p.error("--episodes must be >= 2 (a standard error needs two episodes)")
+  if a.set and not a.terms:
+    p.error("--set changes the project's scene for --terms only (table rows are of the "
+            "scene as shipped)")
+  overrides = {}
+  for item in a.set:
+    field, sep, value = item.partition("=")
+    if not sep:
+      p.error(f"--set wants FIELD=VALUE, got {item!r}")
+    try:
+      overrides[field] = ast.literal_eval(value)
+    except (ValueError, SyntaxError):
+      overrides[field] = value  # a string field, e.g. solver=CG
   if a.scripted:
     res = scripted(a.scripted, a.episodes, a.steps, a.target)
     print(f"{a.scripted}, scripted controller to the {a.target}, {a.episodes} episodes x "
@@ -184,6 +249,17 @@ def main(argv: list[str] | None = None) -> None:
   for r in a.runs:
     if not os.path.exists(os.path.join(r, "config.json")):
       p.error(f"{r} is not a run directory (no config.json)")
+  if a.terms:
+    for r in a.runs:
+      res = cost_terms(r, a.episodes, overrides)
+      print(f"{r}, {a.episodes} episodes per seed, same layouts"
+            + (f", project's scene with {overrides}" if overrides else "")
+            + "; per episode, cost and steps with the term > 0:")
+      for k in res["default"]:
+        (d, dn), (o, on) = res["default"][k], res["original"][k]
+        print(f"  {k:26s} default {d:8.2f} ({dn:7.1f} steps)   original {o:8.2f} "
+              f"({on:7.1f} steps)", flush=True)
+    return
   os.makedirs(os.path.dirname(a.out) or ".", exist_ok=True)
   new = not os.path.exists(a.out)
   for r in a.runs:
