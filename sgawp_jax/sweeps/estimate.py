@@ -17,10 +17,11 @@ The on-policy ones are whole runs' chunk rates, not a short benchmark's (the upd
 about half of a 16,000-step iteration): PPO-Lag 5,500 on PointGoal1 at 1e7 and
 5,600-8,200 on the held-out Point cells; TRPO-Lag, CPO and TRPO-PID 5,600-6,400 on
 PointGoal1 at 1e7 (quiet) and 6,300-10,400 on the held-out Point cells."""
-ROBOT_FACTOR = {"Point": 1.0, "Car": 0.5, "Doggo": 0.15}
+ROBOT_FACTOR = {"Point": 1.0, "Car": 0.5, "Doggo": 0.5}
 """Rate of each robot relative to Point for the on-policy families, whose env step is
-about half of an iteration (held-out PPO-Lag, CarGoal2 909 s against PointPush2 484 s for
-3 seeds x 1e6)."""
+about half of an iteration: the `main` cells (3 seeds x 304,000) took 2.3-3.9 min on the
+Point level-2 envs, 5.3-8.4 on the Car ones, 4.6 (DoggoGoal2) and 6.6 (DoggoButton2) min
+for PPO-Lag on the Doggo ones."""
 SGAWP_ROBOT_FACTOR = {"Point": 1.0, "Car": 0.95, "Doggo": 0.95}
 """The same for SGAWP, which its two learners bound on a CPU: held-out
 `guided-lagrangian`, CarGoal2 1,476 s against PointPush2 1,433 s; `paper` on DoggoGoal2,
