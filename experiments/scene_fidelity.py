@@ -46,7 +46,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import envs
-from envs import tasks
+from envs import objects, tasks
 from sgawp_jax.training import algorithm, config, evaluation, registry, rundir
 
 FIELDS = ["run", "env", "algo", "name", "step", "seeds", "episodes",
@@ -63,19 +63,28 @@ def _mean_se(x: np.ndarray) -> tuple[float, float]:
   return float(x.mean()), float(x.std(ddof=1) / math.sqrt(x.size)) if x.size > 1 else 0.0
 
 
+def _load(run_dir: str, episodes: int):
+  """`(trainer, state, meta, keys, build)`: the run's last checkpoint, its evaluation
+  keys `[S, 2]` and `build(scene, **task_overrides)`, its algorithm around that scene.
+
+  The two scenes' env states have other shapes, so the checkpoint is restored in the
+  scene it was trained in and only the policy's parameters are carried over to the
+  algorithm built the same way around each scene."""
+  trainer, state, meta = evaluation.load_trainer(run_dir, eval_episodes=episodes)
+  keys = trainer.eval_keys(meta["step"] + 1)
+  spec = registry.get(meta["algo"])
+  cfg = config.from_dict(spec.config_type, meta["config"])
+  build = lambda scene, **kw: spec.build(
+      envs.make(trainer.run.env, backend="mujoco", scene=scene, **kw), cfg,
+      episode_length=trainer.run.episode_length, eval_episodes=episodes)
+  return trainer, state, meta, keys, build
+
+
 def measure(run_dir: str, episodes: int) -> dict:
   """One run directory: both scenes on the same keys, summary figures."""
   t0 = time.time()
-  trainer, state, meta = evaluation.load_trainer(run_dir, eval_episodes=episodes)
-  name, keys = trainer.run.env, trainer.eval_keys(meta["step"] + 1)
-  # The two scenes' env states have other shapes, so the checkpoint is restored in the
-  # scene it was trained in and only the policy's parameters are carried over to the
-  # algorithm built the same way around each scene.
-  spec = registry.get(meta["algo"])
-  cfg = config.from_dict(spec.config_type, meta["config"])
-  build = lambda scene: spec.build(envs.make(name, backend="mujoco", scene=scene), cfg,
-                                   episode_length=trainer.run.episode_length,
-                                   eval_episodes=episodes)
+  trainer, state, meta, keys, build = _load(run_dir, episodes)
+  name = trainer.run.env
   out = {}
   for scene, alg in (("default", build("mjx")), ("original", build("original"))):
     ev = evaluation.final_eval(alg, state.alg, keys, episodes)  # policies read params only
@@ -103,20 +112,15 @@ def cost_terms(run_dir: str, episodes: int, overrides: dict | None = None
   `episodes` episodes per seed, the layouts `measure` uses, and `"cost"`: the step cost
   (the indicator of any constrained term), whose per-episode mean is `measure`'s ESC;
   `overrides` replace `TaskConfig` fields of the project's scene."""
-  trainer, state, meta = evaluation.load_trainer(run_dir, eval_episodes=episodes)
-  name, keys = trainer.run.env, trainer.eval_keys(meta["step"] + 1)
-  spec = registry.get(meta["algo"])
-  cfg = config.from_dict(spec.config_type, meta["config"])
+  _, state, _, keys, build = _load(run_dir, episodes)
+  names = [f"cost/{t}" for t in objects.COST_TERMS]
   out = {}
   for scene, label in (("mjx", "default"), ("original", "original")):
-    kw = dict(overrides or {}) if scene == "mjx" else {}
-    alg = spec.build(envs.make(name, backend="mujoco", scene=scene, **kw), cfg,
-                     episode_length=trainer.run.episode_length, eval_episodes=episodes)
+    kw = (overrides or {}) if scene == "mjx" else {}
+    alg = build(scene, **kw)
     act, params = evaluation.policies(alg, state.alg)["eval"]
-    names = sorted(k for k in algorithm.reset_flat(alg.env, keys[:1], 1).metrics
-                   if k.startswith("cost/"))
 
-    def run(params, keys, alg=alg, act=act, names=names):
+    def run(params, keys, alg=alg, act=act):
       def body(c, _):
         s, alive, tot, steps = c
         n = algorithm.step_flat(alg.env, s, jax.vmap(act)(params, s.obs))  # [S, M, ...]

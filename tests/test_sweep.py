@@ -87,7 +87,7 @@ def test_interrupted_cell_resumes_from_its_checkpoint(tiny, tmp_path, capsys):
   # As a kill after the 768-step checkpoint leaves it: rows past it, no final files.
   shutil.rmtree(os.path.join(d, "checkpoints", "1024"))
   os.remove(os.path.join(d, "final_eval.json"))
-  started = time.strftime("%Y-%m-%dT%H:%M:%S%z", time.localtime(time.time() - 3600))
+  started = time.strftime(stored.TIME_FORMAT, time.localtime(time.time() - 3600))
   with open(d + ".status.json", "w") as f:
     json.dump({"status": "running", "started": started}, f)
   sweep_run.main([tiny["file"], "--out", out, "--envs", "fake:PointMass", "--algos", label,
@@ -283,7 +283,7 @@ def test_a_killed_attempt_counts_its_wall_time_to_its_last_metrics_row(tmp_path)
   d = str(tmp_path)
   with open(os.path.join(d, "metrics.csv"), "w") as f:
     f.write("step,seed,wall_s\n0,0,5.0\n0,1,5.0\n100,0,42.5\n100,1,42.5\n")
-  at = lambda dt: time.strftime("%Y-%m-%dT%H:%M:%S%z", time.localtime(time.time() + dt))
+  at = lambda dt: time.strftime(stored.TIME_FORMAT, time.localtime(time.time() + dt))
   assert stored.attempt_wall_s(d, {"status": "running", "started": at(-60)}) == 42.5
   assert stored.attempt_wall_s(d, {"status": "failed", "wall_s": 7.0}) == 7.0
   # Started after the file's last write: the attempt wrote no row of its own.
