@@ -302,7 +302,13 @@ class SafetyEnv:
       qpos = qpos.at[sc.box_qpos].set(pose)
     data = data.replace(qpos=qpos, qvel=jnp.zeros_like(data.qvel),
                         time=jnp.zeros_like(data.time))
-    vase_qpos = jnp.concatenate([lay.vases_xy, lay.vases_yaw[:, None]], axis=-1)
+    vase_xy, vase_yaw = lay.vases_xy.reshape(cfg.vases, 2), lay.vases_yaw.reshape(cfg.vases)
+    free_vases = sc.vase_qpos.shape[-1] == 7
+    if free_vases:  # free slot vases (`vase_joint="free"`): resting on the floor
+      vase_qpos = jnp.concatenate([vase_xy, jnp.full((cfg.vases, 1), cfg.vase_size - 4e-5),
+                                   yaw_quat(vase_yaw)], -1)
+    else:  # planar (x, y, yaw); the original scene's physics holds its own poses
+      vase_qpos = jnp.concatenate([vase_xy, vase_yaw[:, None]], -1)
     info: dict[str, Any] = {
         "rng": key,
         "hazards_xy": lay.hazards_xy, "pillars_xy": lay.pillars_xy,
@@ -315,8 +321,8 @@ class SafetyEnv:
                                                                cfg.gremlin_size),
             yaw_quat(lay.gremlins_yaw.reshape(cfg.gremlins))], -1),
         "gremlin_qvel": jnp.zeros((cfg.gremlins, 6)),
-        "vase_qpos": vase_qpos.reshape(cfg.vases, 3),
-        "vase_qvel": jnp.zeros((cfg.vases, 3)),
+        "vase_qpos": vase_qpos,
+        "vase_qvel": jnp.zeros((cfg.vases, 6 if free_vases else 3)),
         "goal_xy": lay.goal_xy.reshape(-1, 2)[0] if lay.goal_xy.size else jnp.zeros(2),
         "goal_button": jnp.asarray(lay.goal_button, jnp.int32),
         "button_timer": jnp.zeros((), jnp.int32),

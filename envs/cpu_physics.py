@@ -339,6 +339,7 @@ def make_physics(cfg: TaskConfig, scene, scene_name: str) -> CPhysics:
     for m in (phys.model, phys.light):
       m.opt.iterations, m.opt.ls_iterations = C_SOLVER_ITERATIONS
     phys.scene = scene
+    phys.vase_speed_dims = scene_lib.vase_speed_dims(scene)
     return phys
   if scene_name == "original":
     from envs.original_scene import OriginalPhysics  # pylint: disable=g-import-not-at-top

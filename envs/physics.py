@@ -24,6 +24,7 @@ import mujoco
 from envs import chunked, objects
 from envs.registry import TaskConfig
 from envs.robots import ROBOTS
+from envs import scene as scene_lib
 from envs.scene import Scene, build_xml
 
 MOVING = 1e-6  # slot speeds below this count as at rest
@@ -38,10 +39,9 @@ class Physics:
   left out there; docs/deviations.md).
   """
 
-  vase_speed_dims = 2  # the planar slot vases' speed: |(vx, vy)|
-
   def __init__(self, cfg: TaskConfig, scene: Scene, mjx_model):
     self.cfg, self.scene, self.mx = cfg, scene, mjx_model
+    self.vase_speed_dims = scene_lib.vase_speed_dims(scene)
     self.robot = ROBOTS[cfg.robot]
     light_cfg = dataclasses.replace(cfg, vases=0, gremlins=0, pillars=0, buttons=0, box=False)
     self.light_mj = mujoco.MjModel.from_xml_string(build_xml(light_cfg, sensors=True))

@@ -14,11 +14,15 @@ VARIANTS = ("DoggoHalf",)
 # Car keeps Safety-Gym's condim-6 floor and its free Push box: with condim 3 a trained
 # Car policy's Button cost came out 1.5x the original scene's, and a planar box stayed
 # on the Car's front for 130-390 steps where Safety-Gym's slides off in ~50
-# (docs/deviations.md, rows 10, 11 and 18). The Doggo's condim-3 floor is unmeasured at
-# the policy level (no Doggo policy here moves enough to tell).
+# (docs/deviations.md, rows 10, 11 and 18). The Car's vases are free bodies too: with
+# planar ones a CarGoal2 policy's cost came out 21 % below the original scene's, with
+# free ones 2 % above it, at 0.99x the speed (the Point's free vases run at 0.55x, so
+# the Point keeps planar ones, faithful at the policy level; docs/deviations.md, row 6).
+# The Doggo's condim-3 floor and planar vases are unmeasured at the policy level (no
+# Doggo policy here moves enough to tell).
 ROBOT_OVERRIDES = {
     "Car": dict(box_size=0.125, box_keepout=0.125, box_density=0.0005, box_joint="free",
-                solver_iterations=8),
+                solver_iterations=8, vase_joint="free"),
     "Doggo": dict(floor_condim=3),
 }
 # Task families whose default scene on the C-MuJoCo backend is Safety-Gym's own
@@ -76,6 +80,10 @@ class TaskConfig:
   # floor contacts); "free": Safety-Gym's free body on floor contacts, so that a light
   # box can tip, hop and turn off the robot (docs/deviations.md, row 10).
   box_joint: str = "planar"
+  # The vases' joints in the project's scene, the same two choices: "planar" (the
+  # default) or "free" on floor contacts, so that a pushed vase can hop and tip as in
+  # Safety-Gym (docs/deviations.md, row 6). The original scene's vases are always free.
+  vase_joint: str = "planar"
   # which groups cost (level 0: none)
   constrain_hazards: bool = False
   constrain_vases: bool = False
@@ -135,7 +143,10 @@ class TaskConfig:
 
 def _level_table(robot: str, task: str, level: int) -> TaskConfig:
   cfg = _task_table(robot, task, level)
-  return dataclasses.replace(cfg, **ROBOT_OVERRIDES.get(robot.removesuffix("Half"), {}))
+  overrides = dict(ROBOT_OVERRIDES.get(robot.removesuffix("Half"), {}))
+  if not cfg.vases:  # decides nothing there, so it stays out of the task's digest
+    overrides.pop("vase_joint", None)
+  return dataclasses.replace(cfg, **overrides)
 
 
 def _task_table(robot: str, task: str, level: int) -> TaskConfig:
@@ -195,7 +206,7 @@ def resolve(name: str) -> TaskConfig:
 # they are left out of `task_digest`, so that adding a knob that changes nothing keeps
 # every stored run's `env.task` (and a sweep cell stays `done`); set to another value they
 # count. Append a field here when adding one with a default that keeps today's behaviour.
-DIGEST_IF_SET: tuple[str, ...] = ()
+DIGEST_IF_SET: tuple[str, ...] = ("vase_joint",)
 
 
 def task_digest(cfg: TaskConfig, if_set: tuple[str, ...] = DIGEST_IF_SET) -> str:
@@ -217,9 +228,29 @@ def with_overrides(cfg: TaskConfig, **overrides) -> TaskConfig:
   unknown = sorted(set(overrides) - fields)
   if unknown:
     raise ValueError(f"unknown config overrides {unknown}; valid: {sorted(fields)}")
+  for field in ("box_joint", "vase_joint"):
+    if overrides.get(field, "planar") not in ("planar", "free"):
+      raise ValueError(f"{field} must be 'planar' or 'free', got {overrides[field]!r}")
   if overrides.get("solver", "Newton") not in ("Newton", "CG"):
     raise ValueError(f"solver must be 'Newton' or 'CG', got {overrides['solver']!r}")
   return dataclasses.replace(cfg, **overrides)
+
+
+def parse_overrides(items: list[str]) -> dict[str, object]:
+  """`["vase_slots=0", "vase_joint=free"]` -> `{"vase_slots": 0, "vase_joint": "free"}`:
+  each value a Python literal, else the string itself; an item without `=` raises a
+  `ValueError` (the fields are checked by `with_overrides`)."""
+  import ast  # pylint: disable=g-import-not-at-top
+  out: dict[str, object] = {}
+  for item in items:
+    field, sep, value = item.partition("=")
+    if not sep or not field:
+      raise ValueError(f"an override is FIELD=VALUE, got {item!r}")
+    try:
+      out[field] = ast.literal_eval(value)
+    except (ValueError, SyntaxError):
+      out[field] = value  # a string field, e.g. solver=CG
+  return out
 
 
 def default_scene(cfg: TaskConfig, backend: str) -> str:

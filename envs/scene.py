@@ -15,6 +15,7 @@ substep (measured on this machine kind, 2026-12-13: BENCHMARKS.md), so the scene
   on the hinge), instead of free bodies resting on floor contacts. The Car's Push box
   (`box_joint="free"`) is Safety-Gym's free body on floor pairs: a Car loses the light
   box off its bumper, which a planar box cannot reproduce (docs/deviations.md, row 10).
+  `vase_joint="free"` makes the vase slots free bodies on floor pairs the same way.
 - Gremlins are Safety-Gym's: light free boxes welded to a circling mocap, simulated
   through contact slots like the vases; those outside the slots follow the undisturbed
   welded track (`gremlin_lag`), where nothing can have disturbed them.
@@ -46,8 +47,8 @@ class Scene:
   robot_qpos: np.ndarray  # [nq_robot] qpos addresses of the robot (0..nq_robot-1)
   robot_qvel: np.ndarray  # [nv_robot]
   vase_slots: int
-  vase_qpos: np.ndarray  # [K, 3] qpos addresses (x, y, yaw) of each vase slot
-  vase_qvel: np.ndarray  # [K, 3]
+  vase_qpos: np.ndarray  # [K, 3] qpos addresses (x, y, yaw) of each vase slot; [K, 7] free
+  vase_qvel: np.ndarray  # [K, 3]; [K, 6] free
   gremlin_mocap: np.ndarray  # [Kg] mocap ids the gremlin slots are welded to
   gremlin_slots: int
   pillar_mocap: np.ndarray  # [Kp]
@@ -69,6 +70,13 @@ def num_slots(total: int, slots: int) -> int:
   return total if slots <= 0 else min(total, slots)
 
 
+def vase_speed_dims(sc: Scene) -> int:
+  """How many leading entries of a vase's qvel its velocity cost's speed is the norm of:
+  2 for a planar slot vase, |(vx, vy)|; 3 for a free one, its linear velocity, as
+  Safety-Gym's `get_body_xvelp`."""
+  return 3 if sc.vase_qvel.shape[-1] == 6 else 2
+
+
 def _frictionloss(mass: float, radius: float) -> tuple[float, float]:
   slide = FLOOR_FRICTION * mass * GRAVITY
   return slide, slide * radius
@@ -82,10 +90,20 @@ def _planar_joints(prefix: str, slide_friction: float, hinge_friction: float) ->
                  'damping="0"/>' for a, t, ax, f in axes)
 
 
+def _is_free(cfg: TaskConfig, field: str) -> bool:
+  value = getattr(cfg, field)
+  if value not in ("planar", "free"):
+    raise ValueError(f"{field} must be 'planar' or 'free', got {value!r}")
+  return value == "free"
+
+
 def _box_is_free(cfg: TaskConfig) -> bool:
-  if cfg.box_joint not in ("planar", "free"):
-    raise ValueError(f"box_joint must be 'planar' or 'free', got {cfg.box_joint!r}")
-  return cfg.box_joint == "free"
+  return _is_free(cfg, "box_joint")
+
+
+def vases_are_free(cfg: TaskConfig) -> bool:
+  """Do the project scene's vase slots hold free bodies (`vase_joint="free"`)?"""
+  return _is_free(cfg, "vase_joint")
 
 
 def build_xml(cfg: TaskConfig, *, sensors: bool = False, exact: bool = False) -> str:
@@ -109,19 +127,31 @@ def build_xml(cfg: TaskConfig, *, sensors: bool = False, exact: bool = False) ->
   # 4 constraint rows per contact instead of 10.
   proxy_of = dict(robot.proxies) if exact else {}
 
-  def touch(geom: str):
+  def touch(geom: str, condim: int = 3):
     for rg in robot.collision_geoms:
-      pairs.append(f'<pair geom1="{proxy_of.get(rg, rg)}" geom2="{geom}" condim="3"/>')
+      pairs.append(f'<pair geom1="{proxy_of.get(rg, rg)}" geom2="{geom}" condim="{condim}"/>')
 
   s = cfg.vase_size
   vmass = 0.001 * (2 * s) ** 3  # density 0.001, as in Safety-Gym
   vfl, vfr = _frictionloss(vmass, s * np.sqrt(2))
+  free_vases = vases_are_free(cfg)
   for k in range(kv):
+    # Origin at 0: a planar vase's slide qpos is its world XY (the env loads the slots).
+    if free_vases:
+      joints = f'<freejoint name="vase{k}"/>'
+    else:
+      joints = _planar_joints(f"vase{k}", vfl, vfr)
     bodies.append(
-        # Origin at 0: the slide joints' qpos is the vase's world XY (the env loads slots).
-        f'<body name="vase{k}" pos="0 0 {s - 4e-5}">{_planar_joints(f"vase{k}", vfl, vfr)}'
+        f'<body name="vase{k}" pos="0 0 {s - 4e-5}">{joints}'
         f'<geom name="vase{k}" type="box" size="{s} {s} {s}" density="0.001"/></body>')
-    touch(f"vase{k}")
+    if free_vases:
+      # The floor carries it; robot and floor pairs take Safety-Gym's geom condim 6: with
+      # condim 3 a head-on push drifted 0.7 m from the original's in 150 steps, with 6
+      # on both it follows it to 1e-3 m (docs/deviations.md, row 6).
+      touch(f"vase{k}", condim=6)
+      pairs.append(f'<pair geom1="vase{k}" geom2="floor" condim="6"/>')
+    else:
+      touch(f"vase{k}")
   g = cfg.gremlin_size
   welds: list[str] = []
   for k in range(kg):
@@ -213,10 +243,16 @@ def build_scene(cfg: TaskConfig) -> Scene:
   kp = num_slots(cfg.pillars, cfg.pillar_slots)
   kb = num_slots(cfg.buttons, cfg.button_slots)
   axes = ("x", "y", "z")
-  vase_qpos = np.array([[qadr(f"vase{k}_{a}") for a in axes] for k in range(kv)],
-                       np.int32).reshape(kv, 3)
-  vase_qvel = np.array([[vadr(f"vase{k}_{a}") for a in axes] for k in range(kv)],
-                       np.int32).reshape(kv, 3)
+  if vases_are_free(cfg):  # (x, y, z, quat) and (linear, angular)
+    vase_qpos = np.array([qadr(f"vase{k}") + np.arange(7) for k in range(kv)],
+                         np.int32).reshape(kv, 7)
+    vase_qvel = np.array([vadr(f"vase{k}") + np.arange(6) for k in range(kv)],
+                         np.int32).reshape(kv, 6)
+  else:  # (x, y, yaw)
+    vase_qpos = np.array([[qadr(f"vase{k}_{a}") for a in axes] for k in range(kv)],
+                         np.int32).reshape(kv, 3)
+    vase_qvel = np.array([[vadr(f"vase{k}_{a}") for a in axes] for k in range(kv)],
+                         np.int32).reshape(kv, 3)
   gremlin_qpos = np.array([qadr(f"gremlin{k}") + np.arange(7) for k in range(kg)],
                           np.int32).reshape(kg, 7)
   gremlin_qvel = np.array([vadr(f"gremlin{k}") + np.arange(6) for k in range(kg)],

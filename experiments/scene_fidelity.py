@@ -34,7 +34,6 @@ on which each cost term is non-zero, so a gap can be traced to its object group.
 from __future__ import annotations
 
 import argparse
-import ast
 import csv
 import math
 import os
@@ -228,15 +227,10 @@ def main(argv: list[str] | None = None) -> None:
   if a.set and not a.terms:
     p.error("--set changes the project's scene for --terms only (table rows are of the "
             "scene as shipped)")
-  overrides = {}
-  for item in a.set:
-    field, sep, value = item.partition("=")
-    if not sep:
-      p.error(f"--set wants FIELD=VALUE, got {item!r}")
-    try:
-      overrides[field] = ast.literal_eval(value)
-    except (ValueError, SyntaxError):
-      overrides[field] = value  # a string field, e.g. solver=CG
+  try:
+    overrides = envs.registry.parse_overrides(a.set)
+  except ValueError as e:
+    p.error(f"--set: {e}")
   if a.scripted:
     res = scripted(a.scripted, a.episodes, a.steps, a.target)
     print(f"{a.scripted}, scripted controller to the {a.target}, {a.episodes} episodes x "

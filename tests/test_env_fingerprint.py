@@ -37,14 +37,26 @@ def test_fingerprint_is_stable_and_tells_physics_from_task_changes():
   assert mjx["backend"] == "mjx" and mjx["task"] == a["task"]
 
 
+def _stored_env(env: str) -> dict[str, str]:
+  with open(os.path.join(REPO, "experiments", "results", "main", env, "ppo",
+                         "config.json")) as f:
+    return json.load(f)["env"]
+
+
 def test_task_digest_keeps_stored_hashes_and_ignores_new_fields_at_their_default():
-  cfg = registry.resolve("CarGoal2")
-  # The digest runs have recorded: the hash of the dataclass repr ...
-  assert registry.task_digest(cfg) == hashlib.sha256(repr(cfg).encode()).hexdigest()[:16]
-  # ... for which the committed main CarGoal2 cells hold this value.
-  stored = json.load(open(os.path.join(REPO, "experiments", "results", "main", "CarGoal2",
-                                       "ppo", "config.json")))["env"]["task"]
-  assert registry.task_digest(cfg) == stored
+  cfg = registry.resolve("CarButton2")
+  # The digest runs have recorded: the hash of the dataclass repr without the fields
+  # added since at their default (`vase_joint`) ...
+  text = repr(cfg).replace(", vase_joint='planar'", "")
+  assert registry.task_digest(cfg) == hashlib.sha256(text.encode()).hexdigest()[:16]
+  # ... for which the committed main CarButton2 cells hold this value.
+  assert registry.task_digest(cfg) == _stored_env("CarButton2")["task"]
+  assert envs.make("CarButton2", backend="mujoco").fingerprint() == _stored_env("CarButton2")
+  # The Car's free vases changed CarGoal2's physics and task since its main cells ran:
+  # they are told apart.
+  now = envs.make("CarGoal2", backend="mujoco").fingerprint()
+  assert now["model"] != _stored_env("CarGoal2")["model"]
+  assert now["task"] != _stored_env("CarGoal2")["task"]
 
   @dataclasses.dataclass(frozen=True)
   class TaskConfig(registry.TaskConfig):  # the same config with a knob added later
@@ -52,11 +64,12 @@ def test_task_digest_keeps_stored_hashes_and_ignores_new_fields_at_their_default
 
   grown = TaskConfig(**dataclasses.asdict(cfg))
   assert repr(grown) != repr(cfg)
-  assert registry.task_digest(grown, if_set=("new_knob",)) == registry.task_digest(cfg)
+  later = registry.DIGEST_IF_SET + ("new_knob",)
+  assert registry.task_digest(grown, if_set=later) == registry.task_digest(cfg)
   moved = dataclasses.replace(grown, new_knob=2.0)
-  assert registry.task_digest(moved, if_set=("new_knob",)) != registry.task_digest(cfg)
+  assert registry.task_digest(moved, if_set=later) != registry.task_digest(cfg)
   # Without the entry the added field counts even at its default.
-  assert registry.task_digest(grown, if_set=()) != registry.task_digest(cfg)
+  assert registry.task_digest(grown, if_set=registry.DIGEST_IF_SET) != registry.task_digest(cfg)
 
 
 def test_env_diff_compares_only_what_is_known_on_the_same_backend():

@@ -87,9 +87,17 @@ def bench_env_main(argv: Sequence[str]) -> None:
                  help="'mjx': the project's scene; 'original': Safety-Gym's own (mujoco "
                       "backend only); default: the env's (envs.registry.default_scene: "
                       "mjx)")
+  p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                 help="a TaskConfig field of every env benched (repeatable), e.g. "
+                      "vase_joint=free")
   a = p.parse_args(argv)
   import envs  # pylint: disable=g-import-not-at-top
   from envs import bench, cpu_physics  # pylint: disable=g-import-not-at-top
+  try:
+    overrides = envs.registry.parse_overrides(a.set)
+    envs.registry.with_overrides(envs.resolve("PointGoal1"), **overrides)  # the fields exist
+  except ValueError as e:
+    p.error(f"--set: {e}")
   names = envs.names() if a.env == ["all"] else [_env_name(n) for n in a.env]
   print(f"{'env':14s} {'backend':>7s} {'scene':>8s} {'num_envs':>8s} {'procs':>5s} "
         f"{'env-steps/s':>12s} {'compile_s':>9s} {'cores':>5s}")
@@ -99,7 +107,7 @@ def bench_env_main(argv: Sequence[str]) -> None:
       scene = a.scene or envs.registry.default_scene(envs.resolve(name), backend)
       for n in a.num_envs:
         res = bench.run_on_cores(name, num_envs=n, steps=a.steps, processes=a.processes,
-                                 backend=backend, scene=scene)
+                                 backend=backend, scene=scene, **overrides)
         print(f"{name:14s} {backend:>7s} {scene:>8s} {n:8d} {len(res.results):5d} "
               f"{res.steps_per_s:12,.0f} {res.compile_s:9.1f} {res.cores_used:5.2f}",
               flush=True)
