@@ -53,7 +53,8 @@ FIELDS = ["run", "env", "algo", "name", "step", "seeds", "episodes",
           "er_original", "er_original_se", "esc_original", "esc_original_se",
           "er_gap_pct", "esc_gap_pct", "esc_gap_se", "faithful", "wall_s", "code"]
 """`code` is the project's commit that measured the row: rows before 98cffab measured the
-default scene with gremlins as kinematic mocap boxes (docs/deviations.md, row 11)."""
+default scene with gremlins as kinematic mocap boxes (docs/deviations.md, row 11), Car
+Goal rows before be3c0fe with planar vases (row 6)."""
 
 
 def _mean_se(x: np.ndarray) -> tuple[float, float]:
