@@ -52,7 +52,8 @@ def make(name: str, *, backend: str | None = None, scene: str | None = None,
   `backend="mujoco"` only); by default `"mjx"`, except for the families in
   `registry.ORIGINAL_SCENE_FAMILIES` on the `"mujoco"` backend (none today;
   docs/deviations.md). `overrides` replace fields of its `TaskConfig` (e.g.
-  `vase_slots=0` for every vase in the physics); unknown names, fields, backends or
+  `vase_slots=0` for every vase in the physics, `vase_joint="free"` for Safety-Gym's free
+  vases, the Car's default); unknown names, fields, backends or
   scenes raise a `ValueError` listing the valid ones.
   """
   from envs import cpu_physics  # pylint: disable=g-import-not-at-top
