@@ -21,10 +21,9 @@ import numpy as np
 from mujoco import mjx
 import mujoco
 
-from envs import chunked, objects
+from envs import chunked, objects, scene as scene_lib
 from envs.registry import TaskConfig
 from envs.robots import ROBOTS
-from envs import scene as scene_lib
 from envs.scene import Scene, build_xml
 
 MOVING = 1e-6  # slot speeds below this count as at rest

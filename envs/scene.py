@@ -147,7 +147,7 @@ def build_xml(cfg: TaskConfig, *, sensors: bool = False, exact: bool = False) ->
     if free_vases:
       # The floor carries it; robot and floor pairs take Safety-Gym's geom condim 6: with
       # condim 3 a head-on push drifted 0.7 m from the original's in 150 steps, with 6
-      # on both it follows it to 1e-3 m (docs/deviations.md, row 6).
+      # on both it follows it to 5e-6 m (docs/deviations.md, row 6).
       touch(f"vase{k}", condim=6)
       pairs.append(f'<pair geom1="vase{k}" geom2="floor" condim="6"/>')
     else:
