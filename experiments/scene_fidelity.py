@@ -22,13 +22,14 @@ policy's gap can be traced to its object group; `--set FIELD=VALUE` changes a
 `TaskConfig` field of the project's scene (one simplification switched off, e.g.
 `vase_slots=0`: every vase in the physics).
 
-    python experiments/scene_fidelity.py --scripted PointButton1 [--target goal|gremlin]
-        [--episodes 50] [--steps 1000]
+    python experiments/scene_fidelity.py --scripted PointButton1 [--target goal|gremlin|vase]
+        [--episodes 50] [--steps 1000] [--set vase_joint=free ...]
 
 A scripted Point controller instead of a trained policy: it turns toward its target (the
-goal, or the goal button; or the nearest gremlin) and drives at it, ignoring every cost,
-in both scenes from the same reset keys. It prints, per scene, the mean number of steps
-on which each cost term is non-zero, so a gap can be traced to its object group.
+goal, or the goal button; or the nearest gremlin or vase) and drives at it, ignoring
+every cost, in both scenes from the same reset keys. It prints, per scene, the mean
+number of steps on which each cost term is non-zero, so a gap can be traced to its
+object group; `--set` changes the project's scene as for `--terms`.
 """
 
 from __future__ import annotations
@@ -174,19 +175,32 @@ def write_markdown(table_csv: str) -> str:
   return out
 
 
-def scripted(name: str, episodes: int, steps: int, target: str) -> dict[str, dict]:
+TARGETS = {"goal": None, "gremlin": "gremlins", "vase": "vases"}
+"""What the scripted controller drives at: the goal (or goal button), else the nearest
+object of the group."""
+
+
+def scripted(name: str, episodes: int, steps: int, target: str,
+             overrides: dict | None = None) -> dict[str, dict]:
   """Per scene: `{"reward", "cost", "goals", "cost/<term>": mean steps with the term > 0}`
-  of `episodes` episodes of `steps` steps of the scripted controller (Point robots)."""
+  of `episodes` episodes of `steps` steps of the scripted controller (Point robots);
+  `overrides` change `TaskConfig` fields of the project's scene only."""
   if not name.startswith("Point"):
     raise ValueError(f"the scripted controller drives the Point robot, not {name}")
+  if target not in TARGETS:
+    raise ValueError(f"unknown target {target!r}; choices: {', '.join(TARGETS)}")
   out = {}
   for scene in ("mjx", "original"):
-    env = envs.make(name, backend="mujoco", scene=scene)
+    env = envs.make(name, backend="mujoco", scene=scene,
+                    **((overrides or {}) if scene == "mjx" else {}))
+    group = TARGETS[target]
+    if group and not getattr(env.cfg, group):
+      raise ValueError(f"{name} has no {group} to drive at")
 
-    def act(state, env=env):
+    def act(state, env=env, group=group):
       xy, _, rot = env.robot_pose(state.data)
-      if target == "gremlin":
-        g = tasks.group_positions(env, state.data, state.info, "gremlins")
+      if group:
+        g = tasks.group_positions(env, state.data, state.info, group)
         tgt = g[jnp.argmin(jnp.linalg.norm(g - xy, axis=-1))]
       else:
         tgt = tasks.group_positions(env, state.data, state.info, "goal")[0]
@@ -214,28 +228,34 @@ def main(argv: list[str] | None = None) -> None:
   p.add_argument("--episodes", type=int, default=100, help="episodes per seed and scene")
   p.add_argument("--out", default="experiments/results/scene_fidelity/table.csv")
   p.add_argument("--scripted", metavar="ENV", help="a scripted controller on ENV instead")
-  p.add_argument("--target", choices=("goal", "gremlin"), default="goal")
+  p.add_argument("--target", choices=tuple(TARGETS), default="goal",
+                 help="with --scripted: drive at the goal or at the nearest gremlin or vase")
   p.add_argument("--steps", type=int, default=1000, help="steps per scripted episode")
   p.add_argument("--terms", action="store_true",
                  help="print each cost term per scene instead of adding table rows")
   p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
-                 help="with --terms: a TaskConfig field of the project's scene")
+                 help="with --terms or --scripted: a TaskConfig field of the project's scene")
   p.add_argument("--markdown", action="store_true",
                  help="only (re)write table.md from --out's rows")
   a = p.parse_args(argv)
   if a.episodes < 2:
     p.error("--episodes must be >= 2 (a standard error needs two episodes)")
-  if a.set and not a.terms:
-    p.error("--set changes the project's scene for --terms only (table rows are of the "
-            "scene as shipped)")
+  if a.set and not (a.terms or a.scripted):
+    p.error("--set changes the project's scene for --terms and --scripted only (table rows "
+            "are of the scene as shipped)")
   try:
     overrides = envs.registry.parse_overrides(a.set)
   except ValueError as e:
     p.error(f"--set: {e}")
   if a.scripted:
-    res = scripted(a.scripted, a.episodes, a.steps, a.target)
+    try:
+      res = scripted(a.scripted, a.episodes, a.steps, a.target, overrides)
+    except ValueError as e:
+      p.error(str(e))
     print(f"{a.scripted}, scripted controller to the {a.target}, {a.episodes} episodes x "
-          f"{a.steps} steps, same reset keys; mean ± s.e. per episode:")
+          f"{a.steps} steps, same reset keys"
+          + (f", project's scene with {overrides}" if overrides else "")
+          + "; mean ± s.e. per episode:")
     for k in res["mjx"]:
       (m, ms), (o, os_) = res["mjx"][k], res["original"][k]
       print(f"  {k:22s} default {m:8.2f} ± {ms:5.2f}   original {o:8.2f} ± {os_:5.2f}")

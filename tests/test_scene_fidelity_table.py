@@ -35,3 +35,15 @@ def test_markdown_keeps_the_latest_row_of_each_run_in_robot_task_order(tmp_path)
   assert "/ 14.0 ± 1.0" in car and "(ddd)" in car and "| yes |" in car and "aaa" not in car
   # The reward gap and its standard error: 2.0 - 1.5 = +0.50, hypot(0.3, 0.4) = 0.50.
   assert "+0.50 (0.50), +33 %" in body[0]
+
+
+def test_scripted_targets_and_overrides_are_checked_before_any_step():
+  import pytest  # pylint: disable=g-import-not-at-top
+  with pytest.raises(ValueError, match="unknown target 'box'"):
+    scene_fidelity.scripted("PointGoal2", 2, 5, "box")
+  with pytest.raises(ValueError, match="PointGoal0 has no vases"):
+    scene_fidelity.scripted("PointGoal0", 2, 5, "vase")
+  with pytest.raises(ValueError, match="drives the Point robot"):
+    scene_fidelity.scripted("CarGoal2", 2, 5, "vase")
+  with pytest.raises(SystemExit):  # --set without --terms or --scripted
+    scene_fidelity.main(["runs/x", "--set", "vase_joint=free"])
