@@ -16,6 +16,7 @@ import os as _os
 # project uses MJX's JAX backend on purpose, so that probe's output is swallowed.
 _os.environ.setdefault("MJX_WARP_ENABLED", "0")
 import contextlib as _contextlib
+import dataclasses as _dataclasses
 import io as _io
 # Physics needs no OpenGL: `mujoco` is imported with its GL context disabled, so that a
 # MUJOCO_GL naming a missing library (osmesa without libOSMesa) cannot break `import
@@ -53,13 +54,16 @@ def make(name: str, *, backend: str | None = None, scene: str | None = None,
   `registry.ORIGINAL_SCENE_FAMILIES` on the `"mujoco"` backend (none today;
   docs/deviations.md). `overrides` replace fields of its `TaskConfig` (e.g.
   `vase_slots=0` for every vase in the physics, `vase_joint="free"` for Safety-Gym's free
-  vases, the Car's default); unknown names, fields, backends or
+  vases, the Car's default on the C backend); unknown names, fields, backends or
   scenes raise a `ValueError` listing the valid ones.
   """
   from envs import cpu_physics  # pylint: disable=g-import-not-at-top
   backend = (cpu_physics.default_backend() if backend is None
              else cpu_physics.check_choice("backend", backend, cpu_physics.BACKENDS))
-  cfg = with_overrides(resolve(name), **overrides)
+  cfg = resolve(name)
+  if backend == "mjx":
+    cfg = _dataclasses.replace(cfg, **registry.MJX_DEFAULTS)
+  cfg = with_overrides(cfg, **overrides)
   scene = (registry.default_scene(cfg, backend) if scene is None
            else cpu_physics.check_choice("scene", scene, cpu_physics.SCENES))
   return SafetyEnv(cfg, backend=backend, scene=scene)

@@ -17,7 +17,8 @@ VARIANTS = ("DoggoHalf",)
 # (docs/deviations.md, rows 10, 11 and 18). The Car's vases are free bodies too: with
 # planar ones a CarGoal2 policy's cost came out 21 % below the original scene's, with
 # free ones 2 % above it, at 0.99x the speed (the Point's free vases run at 0.55x, so
-# the Point keeps planar ones, faithful at the policy level; docs/deviations.md, row 6).
+# the Point keeps planar ones, faithful at the policy level; docs/deviations.md, row 6),
+# on the C backend (`MJX_DEFAULTS`).
 # The Doggo's condim-3 floor and planar vases are unmeasured at the policy level (no
 # Doggo policy here moves enough to tell).
 ROBOT_OVERRIDES = {
@@ -25,6 +26,11 @@ ROBOT_OVERRIDES = {
                 solver_iterations=8, vase_joint="free"),
     "Doggo": dict(floor_condim=3),
 }
+# What the MJX backend sets over the robot's defaults: planar vases. In float32 under 4
+# Newton iterations the 8e-6 kg free vase does not follow Safety-Gym's (0.79 m off after
+# the head-on push of docs/deviations.md row 6, planar 1.96 m, C MuJoCo 5e-6 m), and a
+# struck one makes a batched and a single step differ by millimetres.
+MJX_DEFAULTS = {"vase_joint": "planar"}
 # Task families whose default scene on the C-MuJoCo backend is Safety-Gym's own
 # (`scene="original"`, ~0.7x the speed; MJX cannot step it): one whose project scene is
 # not faithful at the policy level (`experiments/scene_fidelity.py`) goes here, e.g.

@@ -44,6 +44,11 @@ def test_free_vase_follows_the_original_push(free):
 def test_planar_vase_is_the_default_and_drifts_from_the_push():
   env, out, r = _push("planar")
   assert envs.make("PointGoal1", backend="mujoco").cfg.vase_joint == "planar"
+  # The Car's vases are free on the C backend only; MJX keeps planar ones unless asked.
+  assert registry.resolve("CarGoal2").vase_joint == "free"
+  assert envs.make("CarGoal1", backend="mjx").cfg.vase_joint == "planar"
+  assert envs.make("CarGoal1", backend="mjx", vase_joint="free").cfg.vase_joint == "free"
+  assert registry.resolve("CarButton2").vase_joint == "planar"  # no vases: left at default
   assert env.physics.vase_speed_dims == 2 and env.scene.vase_qpos.shape == (1, 3)
   err = np.linalg.norm(out["vases_xy"][0, :, 0] - r["vases_xy"][:, 0], axis=-1)
   assert err[:50].max() < 0.1 and err.max() > 0.5, err.max()  # measured 0.032 and 1.96 m
