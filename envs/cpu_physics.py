@@ -57,7 +57,10 @@ class CPhysics:
   `contact_counts`.
   """
 
-  vase_speed_dims = 2  # the planar slot vases' speed: |(vx, vy)|
+  @property
+  def vase_speed_dims(self) -> int:  # of the project's scene (the original's: 3)
+    from envs import scene as scene_lib  # pylint: disable=g-import-not-at-top
+    return scene_lib.vase_speed_dims(self.scene)
 
   def __init__(self, cfg: TaskConfig, cmodel: CModel, nthread: int | None = None,
                light_xml: str | None = None):
@@ -339,7 +342,6 @@ def make_physics(cfg: TaskConfig, scene, scene_name: str) -> CPhysics:
     for m in (phys.model, phys.light):
       m.opt.iterations, m.opt.ls_iterations = C_SOLVER_ITERATIONS
     phys.scene = scene
-    phys.vase_speed_dims = scene_lib.vase_speed_dims(scene)
     return phys
   if scene_name == "original":
     from envs.original_scene import OriginalPhysics  # pylint: disable=g-import-not-at-top

@@ -38,9 +38,12 @@ class Physics:
   left out there; docs/deviations.md).
   """
 
+  @property
+  def vase_speed_dims(self) -> int:
+    return scene_lib.vase_speed_dims(self.scene)
+
   def __init__(self, cfg: TaskConfig, scene: Scene, mjx_model):
     self.cfg, self.scene, self.mx = cfg, scene, mjx_model
-    self.vase_speed_dims = scene_lib.vase_speed_dims(scene)
     self.robot = ROBOTS[cfg.robot]
     light_cfg = dataclasses.replace(cfg, vases=0, gremlins=0, pillars=0, buttons=0, box=False)
     self.light_mj = mujoco.MjModel.from_xml_string(build_xml(light_cfg, sensors=True))

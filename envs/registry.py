@@ -31,6 +31,8 @@ ROBOT_OVERRIDES = {
 # the head-on push of docs/deviations.md row 6, planar 1.96 m, C MuJoCo 5e-6 m), and a
 # struck one makes a batched and a single step differ by millimetres.
 MJX_DEFAULTS = {"vase_joint": "planar"}
+JOINTS = ("planar", "free")
+"""The choices of `TaskConfig.box_joint` and `vase_joint`."""
 # Task families whose default scene on the C-MuJoCo backend is Safety-Gym's own
 # (`scene="original"`, ~0.7x the speed; MJX cannot step it): one whose project scene is
 # not faithful at the policy level (`experiments/scene_fidelity.py`) goes here, e.g.
@@ -235,7 +237,7 @@ def with_overrides(cfg: TaskConfig, **overrides) -> TaskConfig:
   if unknown:
     raise ValueError(f"unknown config overrides {unknown}; valid: {sorted(fields)}")
   for field in ("box_joint", "vase_joint"):
-    if overrides.get(field, "planar") not in ("planar", "free"):
+    if overrides.get(field, JOINTS[0]) not in JOINTS:
       raise ValueError(f"{field} must be 'planar' or 'free', got {overrides[field]!r}")
   if overrides.get("solver", "Newton") not in ("Newton", "CG"):
     raise ValueError(f"solver must be 'Newton' or 'CG', got {overrides['solver']!r}")

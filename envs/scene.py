@@ -30,7 +30,7 @@ import re
 import mujoco
 import numpy as np
 
-from envs.registry import TaskConfig
+from envs.registry import JOINTS, TaskConfig
 from envs.robots import ROBOTS
 
 FLOOR_FRICTION = 1.0  # MuJoCo's default sliding friction, as in Safety-Gym
@@ -92,7 +92,7 @@ def _planar_joints(prefix: str, slide_friction: float, hinge_friction: float) ->
 
 def _is_free(cfg: TaskConfig, field: str) -> bool:
   value = getattr(cfg, field)
-  if value not in ("planar", "free"):
+  if value not in JOINTS:
     raise ValueError(f"{field} must be 'planar' or 'free', got {value!r}")
   return value == "free"
 

@@ -168,12 +168,10 @@ class Painter:
     if cfg.task != "Button":
       self._geom("goal", G.mjGEOM_CYLINDER, (cfg.goal_size, 0, 0.02), (*info["goal_xy"], 0.02))
     for q in info.get("vase_qpos", ()):  # planar (x, y, yaw) or free (x, y, z, quat)
-      if q.shape[-1] == 7:
-        self._geom("vase", G.mjGEOM_BOX, (cfg.vase_size,) * 3, tuple(q[:3]),
-                   2.0 * float(np.arctan2(q[6], q[3])))
-      else:
-        self._geom("vase", G.mjGEOM_BOX, (cfg.vase_size,) * 3, (q[0], q[1], cfg.vase_size),
-                   q[2])
+      free = q.shape[-1] == 7
+      pos = tuple(q[:3]) if free else (q[0], q[1], cfg.vase_size)
+      yaw = 2.0 * float(np.arctan2(q[6], q[3])) if free else q[2]
+      self._geom("vase", G.mjGEOM_BOX, (cfg.vase_size,) * 3, pos, yaw)
     for xy in info.get("pillars_xy", ()):
       self._geom("pillar", G.mjGEOM_CYLINDER, (cfg.pillar_size, 0, cfg.pillar_height),
                  (*xy, cfg.pillar_height))
