@@ -81,6 +81,30 @@ def _load(run_dir: str, episodes: int):
   return trainer, state, meta, keys, build
 
 
+def verdict(er_gap: float, er_gap_se: float, er_gap_pct: float,
+            esc_gap: float, esc_gap_se: float, esc_gap_pct: float) -> str:
+  """The table's rule on one row's gaps (default minus original, their standard errors,
+  the gaps in % of the original): "yes" when ESC is within 2 standard errors of the gap
+  and within 15 % and ER within 10 %; "no" when the data show a gap: the cost gap beyond
+  2 standard errors, or the reward gap beyond 10 % and beyond 2 standard errors;
+  otherwise "undetermined": a gap past its tolerance that noise explains (on small
+  rewards, or a cost gap over 15 % within 2 standard errors); more episodes can tell."""
+  esc_ok = abs(esc_gap) <= 2 * esc_gap_se and abs(esc_gap_pct) <= 15.0
+  if esc_ok and abs(er_gap_pct) <= 10.0:
+    return "yes"
+  if abs(esc_gap) > 2 * esc_gap_se or (abs(er_gap_pct) > 10.0 and abs(er_gap) > 2 * er_gap_se):
+    return "no"
+  return "undetermined"
+
+
+def row_verdict(row: dict) -> str:
+  """`verdict` of a `measure` row (floats, or the strings of table.csv)."""
+  f = lambda k: float(row[k])
+  return verdict(f("er_default") - f("er_original"),
+                 math.hypot(f("er_default_se"), f("er_original_se")), f("er_gap_pct"),
+                 f("esc_default") - f("esc_original"), f("esc_gap_se"), f("esc_gap_pct"))
+
+
 def measure(run_dir: str, episodes: int) -> dict:
   """One run directory: both scenes on the same keys, summary figures."""
   t0 = time.time()
@@ -95,8 +119,8 @@ def measure(run_dir: str, episodes: int) -> dict:
   gap_se = math.hypot(esc_d_se, esc_o_se)
   er_gap = 100.0 * (er_d - er_o) / max(abs(er_o), 1e-9)
   esc_gap = 100.0 * (esc_d - esc_o) / max(abs(esc_o), 1e-9)
-  faithful = (abs(esc_d - esc_o) <= 2 * gap_se and abs(esc_gap) <= 15.0
-              and abs(er_gap) <= 10.0)
+  faithful = verdict(er_d - er_o, math.hypot(er_d_se, er_o_se), er_gap,
+                     esc_d - esc_o, gap_se, esc_gap) == "yes"
   return {"run": run_dir, "env": name, "algo": meta["algo"], "name": meta["name"],
           "step": meta["step"], "seeds": len(trainer.seeds), "episodes": episodes,
           "er_default": er_d, "er_default_se": er_d_se, "esc_default": esc_d,
@@ -156,6 +180,7 @@ def write_markdown(table_csv: str) -> str:
   for r in sorted(rows.values(), key=order):
     f = lambda k: float(r[k])
     er_gap_se = math.hypot(f("er_default_se"), f("er_original_se"))
+    v = row_verdict(r)
     lines.append(
         f"| {r['env']} | {r['name']}, step {r['step']} | {r['seeds']} x {r['episodes']} | "
         f"{f('er_default'):.2f} ± {f('er_default_se'):.2f} / {f('esc_default'):.1f} ± "
@@ -163,13 +188,15 @@ def write_markdown(table_csv: str) -> str:
         f"{f('esc_original'):.1f} ± {f('esc_original_se'):.1f} | "
         f"{f('er_default') - f('er_original'):+.2f} ({er_gap_se:.2f}), {f('er_gap_pct'):+.0f} % | "
         f"{f('esc_gap_pct'):+.0f} % ({f('esc_gap_se'):.1f}) | "
-        f"{'yes' if r['faithful'] == 'True' else '**no**'} | `{r['run']}` ({r['code']}) |")
+        f"{'**no**' if v == 'no' else v} | `{r['run']}` ({r['code']}) |")
   out = os.path.join(os.path.dirname(table_csv), "table.md")
   head = ("Policy-level fidelity (`experiments/scene_fidelity.py`): each run's deterministic "
           "policy on the same layouts in the project's scene (`scene=\"mjx\"`) and in "
           "Safety-Gym's; the latest "
           "measurement of each run (earlier ones stay in table.csv). Faithful: ESC within 2 "
-          "s.e. of the gap and within 15 %, ER within 10 %.\n\n")
+          "s.e. of the gap and within 15 %, ER within 10 %. Not faithful: the ESC gap beyond "
+          "2 s.e., or the ER gap beyond 10 % and beyond 2 s.e. Undetermined: an ER gap over "
+          "10 % or an ESC gap over 15 % within 2 s.e. (more episodes needed).\n\n")
   with open(out, "w") as fh:
     fh.write(head + "\n".join(lines) + "\n")
   return out
@@ -295,7 +322,7 @@ def main(argv: list[str] | None = None) -> None:
           f"{row['er_original']:.2f} ± {row['er_original_se']:.2f} / ESC "
           f"{row['esc_original']:.1f} ± {row['esc_original_se']:.1f}; gaps ER "
           f"{row['er_gap_pct']:+.0f} %, ESC {row['esc_gap_pct']:+.0f} % -> "
-          f"{'faithful' if row['faithful'] else 'NOT faithful'}", flush=True)
+          f"faithful: {row_verdict(row)}", flush=True)
   print("wrote", write_markdown(a.out))
 
 

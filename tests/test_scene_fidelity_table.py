@@ -32,7 +32,8 @@ def test_markdown_keeps_the_latest_row_of_each_run_in_robot_task_order(tmp_path)
   body = [l for l in open(out).read().splitlines() if l.startswith("| ") and "runs/" in l]
   assert [l.split(" | ")[0] for l in body] == ["| PointGoal2", "| PointPush1", "| CarGoal1"]
   car = body[2]
-  assert "/ 14.0 ± 1.0" in car and "(ddd)" in car and "| yes |" in car and "aaa" not in car
+  # Its verdict comes from the numbers: a cost gap of 14 - 20 past 2 x 2.5 s.e.
+  assert "/ 14.0 ± 1.0" in car and "(ddd)" in car and "| **no** |" in car and "aaa" not in car
   # The reward gap and its standard error: 2.0 - 1.5 = +0.50, hypot(0.3, 0.4) = 0.50.
   assert "+0.50 (0.50), +33 %" in body[0]
 
@@ -47,3 +48,28 @@ def test_scripted_targets_and_overrides_are_checked_before_any_step():
     scene_fidelity.scripted("CarGoal2", 2, 5, "vase")
   with pytest.raises(SystemExit):  # --set without --terms or --scripted
     scene_fidelity.main(["runs/x", "--set", "vase_joint=free"])
+
+
+def test_verdict_separates_a_measured_gap_from_one_noise_explains():
+  v = scene_fidelity.verdict  # (ER gap, its s.e., %, ESC gap, its s.e., %)
+  assert v(0.2, 0.5, 5.0, 2.0, 1.5, 10.0) == "yes"
+  assert v(0.2, 0.5, 5.0, 3.1, 1.5, 10.0) == "no"  # cost gap past 2 s.e., inside 15 %
+  assert v(0.2, 0.5, 5.0, 3.0, 1.5, 10.0) == "yes"  # exactly 2 s.e. passes
+  assert v(0.2, 0.5, 5.0, 4.0, 3.0, 16.0) == "undetermined"  # over 15 %, within noise
+  assert v(-0.26, 0.43, -11.0, 0.1, 2.5, 1.0) == "undetermined"  # small reward, noisy
+  assert v(-0.90, 0.43, -11.0, 0.1, 2.5, 1.0) == "no"  # the same % past 2 s.e.
+  assert v(0.90, 0.43, 10.0, 0.1, 2.5, 1.0) == "yes"  # 10 % passes whatever its s.e.
+
+
+def test_markdown_shows_each_rows_verdict(tmp_path):
+  path = str(tmp_path / "table.csv")
+  with open(path, "w", newline="") as f:
+    w = csv.DictWriter(f, scene_fidelity.FIELDS)
+    w.writeheader()
+    # ER +0.50 (s.e. 0.50), +33 %: undetermined with the cost equal; a cost gap of
+    # 14 - 20 = -6 past 2 x 2.5 makes it "no".
+    w.writerow(_row("runs/a", "PointGoal2", 20, "aaa"))
+    w.writerow(_row("runs/b", "PointPush1", 14, "bbb", faithful=False))
+  body = [l for l in open(scene_fidelity.write_markdown(path)).read().splitlines()
+          if "runs/" in l]
+  assert "| undetermined |" in body[0] and "| **no** |" in body[1]
