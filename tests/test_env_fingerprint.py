@@ -52,11 +52,11 @@ def test_task_digest_keeps_stored_hashes_and_ignores_new_fields_at_their_default
   # ... for which the committed main CarButton2 cells hold this value.
   assert registry.task_digest(cfg) == _stored_env("CarButton2")["task"]
   assert envs.make("CarButton2", backend="mujoco").fingerprint() == _stored_env("CarButton2")
-  # The Car's free vases changed CarGoal2's physics and task since its main cells ran:
-  # they are told apart.
+  # The Car's free vases changed CarGoal2's physics and task: a run made on the former
+  # planar vases is told apart.
   now = envs.make("CarGoal2", backend="mujoco").fingerprint()
-  assert now["model"] != _stored_env("CarGoal2")["model"]
-  assert now["task"] != _stored_env("CarGoal2")["task"]
+  planar = envs.make("CarGoal2", backend="mujoco", vase_joint="planar").fingerprint()
+  assert now["model"] != planar["model"] and now["task"] != planar["task"]
 
   @dataclasses.dataclass(frozen=True)
   class TaskConfig(registry.TaskConfig):  # the same config with a knob added later
