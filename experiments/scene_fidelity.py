@@ -119,15 +119,14 @@ def measure(run_dir: str, episodes: int) -> dict:
   gap_se = math.hypot(esc_d_se, esc_o_se)
   er_gap = 100.0 * (er_d - er_o) / max(abs(er_o), 1e-9)
   esc_gap = 100.0 * (esc_d - esc_o) / max(abs(esc_o), 1e-9)
-  faithful = verdict(er_d - er_o, math.hypot(er_d_se, er_o_se), er_gap,
-                     esc_d - esc_o, gap_se, esc_gap) == "yes"
-  return {"run": run_dir, "env": name, "algo": meta["algo"], "name": meta["name"],
-          "step": meta["step"], "seeds": len(trainer.seeds), "episodes": episodes,
-          "er_default": er_d, "er_default_se": er_d_se, "esc_default": esc_d,
-          "esc_default_se": esc_d_se, "er_original": er_o, "er_original_se": er_o_se,
-          "esc_original": esc_o, "esc_original_se": esc_o_se, "er_gap_pct": er_gap,
-          "esc_gap_pct": esc_gap, "esc_gap_se": gap_se, "faithful": faithful,
-          "wall_s": time.time() - t0, "code": rundir.code_version()}
+  row = {"run": run_dir, "env": name, "algo": meta["algo"], "name": meta["name"],
+         "step": meta["step"], "seeds": len(trainer.seeds), "episodes": episodes,
+         "er_default": er_d, "er_default_se": er_d_se, "esc_default": esc_d,
+         "esc_default_se": esc_d_se, "er_original": er_o, "er_original_se": er_o_se,
+         "esc_original": esc_o, "esc_original_se": esc_o_se, "er_gap_pct": er_gap,
+         "esc_gap_pct": esc_gap, "esc_gap_se": gap_se}
+  return {**row, "faithful": row_verdict(row) == "yes", "wall_s": time.time() - t0,
+          "code": rundir.code_version()}
 
 
 def cost_terms(run_dir: str, episodes: int, overrides: dict | None = None
