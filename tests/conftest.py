@@ -209,9 +209,10 @@ def make_layout(env: envs.SafetyEnv, *, robot_xy=(0.0, 0.0), robot_yaw=0.0,
 
 def float_leaves_finite(tree) -> bool:
   """All floating-point leaves of `tree` are finite."""
-  leaves = [x for x in jax.tree.leaves(tree)
+  # On the host: an eager device op per leaf shape would compile a program for each.
+  leaves = [np.asarray(x) for x in jax.tree.leaves(jax.device_get(tree))
             if hasattr(x, "dtype") and jnp.issubdtype(x.dtype, jnp.floating)]
-  return all(bool(jnp.all(jnp.isfinite(x))) for x in leaves)
+  return all(bool(np.all(np.isfinite(x))) for x in leaves)
 
 
 def lidar_slice(env, obs, group: str) -> np.ndarray:

@@ -293,9 +293,10 @@ def test_physics_blow_up_does_not_poison_the_batch(envcache):
   qvel = state.data.qvel.at[1, 0].set(jnp.nan)
   dirty = c.step(state.replace(data=state.data.replace(qvel=qvel)), action)
   others = np.array([i for i in range(NUM_ENVS) if i != 1])
-  for i in others:  # the other envs are bit-identical to a clean step
-    same = jax.tree.map(lambda a, b: bool(jnp.all(a[i] == b[i])), clean, dirty)
-    assert all(jax.tree.leaves(same))
+  # The other envs are bit-identical to a clean step (compared on the host: an eager
+  # device op per leaf and env would compile a program for each).
+  for a, b in zip(jax.tree.leaves(jax.device_get(clean)), jax.tree.leaves(jax.device_get(dirty))):
+    np.testing.assert_array_equal(np.asarray(a)[others], np.asarray(b)[others])
   assert bool(dirty.terminated[1]) and not bool(dirty.truncated[1])
   assert float(dirty.metrics["cost/exception"][1]) == 1.0 and float(dirty.reward[1]) == -10
   assert not bool(jnp.any(dirty.terminated[others]))
