@@ -97,26 +97,23 @@ def _close_rows(a: list[dict], b: list[dict]) -> None:
 
 
 @pytest.fixture(scope="module")
-def forced():
-  """The forced-2-device child's results."""
-  return _result(_start("forced", xla_flags="--xla_force_host_platform_device_count=2"))
-
-
-@pytest.fixture(scope="module")
-def procs():
-  """The two `jax.distributed` children's results, run together."""
+def children():
+  """The forced-2-device child and the two `jax.distributed` children, run together."""
   with socket.socket() as s:
     s.bind(("localhost", 0))
     port = str(s.getsockname()[1])
-  started = [_start("process", port, str(i)) for i in range(2)]
-  return [_result(p) for p in started]
+  forced = _start("forced", xla_flags="--xla_force_host_platform_device_count=2")
+  procs = [_start("process", port, str(i)) for i in range(2)]
+  res = {"forced": _result(forced)}
+  res["procs"] = [_result(p) for p in procs]
+  return res
 
 
-def test_two_devices_match_one(forced):
+def test_two_devices_match_one(children):
   """Seeds split (2 seeds) and envs split (1 seed, 8 envs): the sharded program is the
   unsharded one up to float noise, and the state really lives on both devices."""
   P = jax.sharding.PartitionSpec
-  r = forced
+  r = children["forced"]
   ref = r["ref"]
   assert ref["mode"] is None and any(_finite(row["episode_reward"]) for row in ref["rows"])
   first = {"rows": [{k: v[:1] for k, v in row.items()} for row in ref["rows"]],
@@ -134,14 +131,11 @@ def _finite(v) -> bool:
   return bool(np.isfinite(np.asarray(v, float)).any())
 
 
-# Slow: two more processes, each importing JAX and compiling the program (the sharding
-# itself is the forced-2-device check's, which stays in the default suite).
-@pytest.mark.slow
-def test_two_processes_match_one(forced, procs):
+def test_two_processes_match_one(children):
   """`jax.distributed` over two localhost processes (gloo): one device each, the seed
   axis split across them; every process reads the same rows as one process alone."""
-  ref = forced["ref"]["rows"]
-  for r in procs:
+  ref = children["forced"]["ref"]["rows"]
+  for r in children["procs"]:
     assert r["count"] == 2 and r["local"] == 1 and r["two"]["mode"] == "seed"
     assert r["two"]["obs_devices"] == 2
     _close_rows(ref, r["two"]["rows"])
