@@ -295,7 +295,8 @@ def test_physics_blow_up_does_not_poison_the_batch(envcache):
   others = np.array([i for i in range(NUM_ENVS) if i != 1])
   # The other envs are bit-identical to a clean step (compared on the host: an eager
   # device op per leaf and env would compile a program for each).
-  for a, b in zip(jax.tree.leaves(jax.device_get(clean)), jax.tree.leaves(jax.device_get(dirty))):
+  host_clean, host_dirty = jax.device_get((clean, dirty))
+  for a, b in zip(jax.tree.leaves(host_clean), jax.tree.leaves(host_dirty)):
     np.testing.assert_array_equal(np.asarray(a)[others], np.asarray(b)[others])
   assert bool(dirty.terminated[1]) and not bool(dirty.truncated[1])
   assert float(dirty.metrics["cost/exception"][1]) == 1.0 and float(dirty.reward[1]) == -10
