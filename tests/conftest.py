@@ -50,6 +50,7 @@ import numpy as np
 import pytest
 
 import envs
+from envs import cpu_physics
 from envs.types import Layout
 
 # These tests cover the MJX backend, its internals included: pin it (on a CPU the default
@@ -133,6 +134,10 @@ class EnvCache:
 
   @staticmethod
   def _key(name: str, overrides: dict) -> tuple:
+    # `backend=` naming the default backend builds the same env: one key (and one compile)
+    # for both spellings.
+    if overrides.get("backend") == cpu_physics.default_backend():
+      overrides = {k: v for k, v in overrides.items() if k != "backend"}
     return (name,) + tuple(sorted(overrides.items()))
 
   def env(self, name: str, **overrides) -> envs.SafetyEnv:

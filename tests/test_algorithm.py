@@ -64,7 +64,9 @@ def _sgawp():
 def test_sgawp_filter_drops_safety_transitions_inside_iteration():
   alg = _sgawp()
   carry = alg.init([0, 1])
-  it = jax.jit(alg.iteration)
+  # Warm-up iterations: `_store` filters the same way in every iteration; leaving out the
+  # gradient updates leaves out their compile.
+  it = jax.jit(lambda c: alg.iteration(c, warmup=True))
   carry, rep = it(carry)  # threshold -inf: every transition kept
   np.testing.assert_array_equal(carry.agent.buffer.size, [8, 8])
   np.testing.assert_array_equal(rep.metrics["safety_kept_frac"], [1.0, 1.0])

@@ -14,7 +14,7 @@ with the load. The on-policy nets now initialise without LAPACK (agents/onpolicy
 
 The tests: no `init` program of an algorithm lowers to a LAPACK call (deterministic, the
 real guard), and PPO's `init` on the C backend with 3 seeds finishes in a subprocess
-with a timeout, so a regression fails instead of hanging the suite.
+with a timeout (under `-m slow`), so a regression fails instead of hanging the suite.
 """
 
 import dataclasses
@@ -77,6 +77,7 @@ _INIT_SCRIPT = textwrap.dedent("""
 """)
 
 
+@pytest.mark.slow  # a timing-dependent repro; test_init_has_no_lapack_call guards the cause
 def test_ppo_init_three_seeds_on_c_backend_finishes():
   """The reported repro's first program (PPO, PointGoal2, 3 seeds x 16 envs, C backend),
   on at most 2 cores (where XLA:CPU's pool is smallest), with a timeout."""

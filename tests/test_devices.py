@@ -74,10 +74,15 @@ def _child(mode: str, *args: str) -> None:
   print("RESULT " + json.dumps(res), flush=True)
 
 
-def _start(*args: str, xla_flags: str = "") -> subprocess.Popen:
+def _start(*args: str, xla_flags: str = "", tag: str) -> subprocess.Popen:
   flags = " ".join(f for f in (os.environ.get("XLA_FLAGS", ""), xla_flags) if f)
   env = dict(os.environ, XLA_FLAGS=flags, JAX_PLATFORMS="cpu",
              PYTHONPATH=os.pathsep.join([ROOT, os.environ.get("PYTHONPATH", "")]))
+  # The children run at once and two of them compile the same programs: a cache directory
+  # each, as two writers of one entry can abort a process (see tests/conftest.py).
+  cache = os.environ.get("JAX_COMPILATION_CACHE_DIR")
+  if cache:
+    env["JAX_COMPILATION_CACHE_DIR"] = env["SGAWP_COMPILE_CACHE"] = f"{cache}-{tag}"
   return subprocess.Popen([sys.executable, os.path.abspath(__file__), *args], env=env,
                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
 
@@ -102,8 +107,8 @@ def children():
   with socket.socket() as s:
     s.bind(("localhost", 0))
     port = str(s.getsockname()[1])
-  forced = _start("forced", xla_flags="--xla_force_host_platform_device_count=2")
-  procs = [_start("process", port, str(i)) for i in range(2)]
+  forced = _start("forced", xla_flags="--xla_force_host_platform_device_count=2", tag="forced")
+  procs = [_start("process", port, str(i), tag=f"process{i}") for i in range(2)]
   res = {"forced": _result(forced)}
   res["procs"] = [_result(p) for p in procs]
   return res

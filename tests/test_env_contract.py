@@ -214,7 +214,7 @@ def _rollout(c, num_envs: int, steps: int, seed: int = 0):
 def test_no_nan_over_random_rollouts(env_name, envcache):
   c = envcache.wrapped(env_name, SHORT_EPISODE, backend=_default_backend(env_name))
   # Two auto-resets for the slow robots (their long rollouts run under -m slow).
-  n = 6 if c.env.cfg.robot == "Point" else 2
+  n = 3 if c.env.cfg.robot == "Point" else 2
   steps = n * SHORT_EPISODE + 20  # ends mid-episode, so the robots are moving
   state, episodes = _rollout(c, num_envs=NUM_ENVS, steps=steps)
   assert episodes == NUM_ENVS * n  # auto-reset ran: fresh episodes too

@@ -99,10 +99,13 @@ def test_no_gate_metric_without_the_flag_or_without_a_guide(algo):
   mod = LEARNERS[algo]
   st = mod.init(jax.random.PRNGKey(0), Spec(4, 2),
                 LearnerConfig(algo=algo, hidden=(8,), guide_weight=0.5), cost_critic=True)
-  _, m = mod.update(st, _batch(), jax.random.PRNGKey(1), jnp.asarray(0.5), jnp.zeros((32, 2)))
+  # Which metrics an update returns is fixed at trace time: shapes only, no run.
+  _, m = jax.eval_shape(mod.update, st, _batch(), jax.random.PRNGKey(1), jnp.asarray(0.5),
+                        jnp.zeros((32, 2)))
   assert "guide_accept" not in m
   gated = mod.init(jax.random.PRNGKey(0), Spec(4, 2),
                    LearnerConfig(algo=algo, hidden=(8,), guide_weight=0.5, guide_gate=True),
                    cost_critic=True)
-  _, m = mod.update(gated, _batch(), jax.random.PRNGKey(1), jnp.asarray(0.5), None)
+  _, m = jax.eval_shape(mod.update, gated, _batch(), jax.random.PRNGKey(1), jnp.asarray(0.5),
+                        None)
   assert "guide_accept" not in m

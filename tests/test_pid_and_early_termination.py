@@ -116,4 +116,5 @@ def test_registered_variants(name, cls_name):
     assert alg.train_env is not alg.env and "budget_cost" not in alg.env.reset(
         jax.random.split(jax.random.PRNGKey(0), 1)).info
   else:
-    assert isinstance(alg.init([0]).agent.lagrange, pid.PIDState)
+    # The carry's types are fixed at trace time: shapes only, no run.
+    assert isinstance(jax.eval_shape(lambda: alg.init([0])).agent.lagrange, pid.PIDState)

@@ -33,7 +33,9 @@ def _share(frame: np.ndarray, kind: str) -> float:
 
 def test_frames_of_a_short_episode(backend, tmp_path):
   import envs  # pylint: disable=g-import-not-at-top
-  env = envs.make("PointButton2")
+  # The C backend, the CPU default (its program compiles in a fraction of MJX's); the
+  # painter reads only qpos, the mocap poses and `info`, which both backends' states carry.
+  env = envs.make("PointButton2", backend="mujoco")
   frames = render.render_episode(env, lambda obs: np.array([1.0, 0.5], np.float32)[:env.action_size],
                                  steps=3, height=96, width=128)
   assert frames.shape == (4, 96, 128, 3) and frames.dtype == np.uint8
