@@ -21,9 +21,9 @@ VARIANTS = ("DoggoHalf",)
 # on the C backend (`MJX_DEFAULTS`).
 # The Doggo's condim-3 floor and planar vases are unmeasured at the policy level (no
 # Doggo policy here moves enough to tell). The Point's Push box is still planar, though
-# the planar box cost one PointPush2 policy 28 % of its reward against the original scene
-# and the free one scores the same (-5 %, at 0.96x the speed; docs/deviations.md, row
-# 10): making it the default changes every Point Push env's fingerprint.
+# only the free one is faithful on PointPush2 at the policy level (docs/deviations.md,
+# row 10, with the figures): making it the default changes every Point Push env's
+# fingerprint.
 ROBOT_OVERRIDES = {
     "Car": dict(box_size=0.125, box_keepout=0.125, box_density=0.0005, box_joint="free",
                 solver_iterations=8, vase_joint="free"),
