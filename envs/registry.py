@@ -20,14 +20,20 @@ VARIANTS = ("DoggoHalf",)
 # the Point keeps planar ones, faithful at the policy level; docs/deviations.md, row 6),
 # on the C backend (`MJX_DEFAULTS`).
 # The Doggo's condim-3 floor and planar vases are unmeasured at the policy level (no
-# Doggo policy here moves enough to tell). The Point's Push box is still planar, though
-# only the free one is faithful on PointPush2 at the policy level (docs/deviations.md,
-# row 10, with the figures): making it the default changes every Point Push env's
-# fingerprint.
+# Doggo policy here moves enough to tell).
 ROBOT_OVERRIDES = {
     "Car": dict(box_size=0.125, box_keepout=0.125, box_density=0.0005, box_joint="free",
                 solver_iterations=8, vase_joint="free"),
     "Doggo": dict(floor_condim=3),
+}
+# Per-(robot, task) settings over the robot's. The Point's Push box is Safety-Gym's free
+# body: on the planar box three PointPush2 policies earned 28 % less reward here than in
+# the original scene, on the free one 5 % less (docs/deviations.md, row 10). MJX needs 8
+# Newton iterations for it (at 4 a head-on push left the box 0.31 m off C MuJoCo's, at 8
+# 0.017 m); the C backend converges whatever the cap. Set for Push only, so that the
+# Point's Goal and Button digests stay as they were.
+TASK_OVERRIDES = {
+    ("Point", "Push"): dict(box_joint="free", solver_iterations=8),
 }
 # What the MJX backend sets over the robot's defaults: planar vases. In float32 under 4
 # Newton iterations the 8e-6 kg free vase does not follow Safety-Gym's (0.79 m off after
@@ -155,6 +161,7 @@ class TaskConfig:
 def _level_table(robot: str, task: str, level: int) -> TaskConfig:
   cfg = _task_table(robot, task, level)
   overrides = dict(ROBOT_OVERRIDES.get(robot.removesuffix("Half"), {}))
+  overrides.update(TASK_OVERRIDES.get((robot, task), {}))
   if not cfg.vases:  # decides nothing there, so it stays out of the task's digest
     overrides.pop("vase_joint", None)
   return dataclasses.replace(cfg, **overrides)

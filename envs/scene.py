@@ -10,12 +10,14 @@ substep (measured on this machine kind, 2026-12-13: BENCHMARKS.md), so the scene
   loaded into the slot bodies, stepped with the robot, and written back. Only objects
   the robot can reach within one env step can matter, so this is exact while no more
   than `K` of them are that close (docs/deviations.md has the measured effect).
-- Vases and the Point's Push box move on planar joints (slide x, slide y, hinge z), with
+- Vases and the Doggo's Push box move on planar joints (slide x, slide y, hinge z), with
   the floor's Coulomb friction as joint `frictionloss` (mu*m*g on each slide, mu*m*g*r
-  on the hinge), instead of free bodies resting on floor contacts. The Car's Push box
-  (`box_joint="free"`) is Safety-Gym's free body on floor pairs: a Car loses the light
-  box off its bumper, which a planar box cannot reproduce (docs/deviations.md, row 10).
-  `vase_joint="free"` makes the vase slots free bodies on floor pairs the same way.
+  on the hinge), instead of free bodies resting on floor contacts. The Point's and the
+  Car's Push box (`box_joint="free"`) is Safety-Gym's free body on floor pairs: a Car
+  loses the light box off its bumper, which a planar box cannot reproduce, and Point
+  policies earned 28 % less reward with a planar box than in Safety-Gym's scene
+  (docs/deviations.md, row 10). `vase_joint="free"` makes the vase slots free bodies on
+  floor pairs the same way.
 - Gremlins are Safety-Gym's: light free boxes welded to a circling mocap, simulated
   through contact slots like the vases; those outside the slots follow the undisturbed
   welded track (`gremlin_lag`), where nothing can have disturbed them.

@@ -1,4 +1,4 @@
-"""The Car's Push box: a free body on the floor, as in Safety-Gym.
+"""The Push box: a free body on the floor, as in Safety-Gym, for the Car and the Point.
 
 A Car pushing the light Push box (1.6e-5 kg) slightly off-centre loses it off its front
 bumper within about 50 env steps in Safety-Gym's scene. On planar joints (slide x,
@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 import envs
-from envs import reference
+from envs import reference, registry
 
 OFFSETS = (0.04, 0.06, 0.08)  # lateral offset of the Car from the box's centre line, m
 STEPS = 100
@@ -59,10 +59,16 @@ def test_an_off_centre_box_slides_off_the_car_as_in_safety_gym():
   assert np.all(np.abs(default - original) <= 20), (default, original)
 
 
-def test_the_car_box_is_free_and_the_point_box_planar():
-  car, point = envs.make("CarPush1", backend="mujoco"), envs.make("PointPush1", backend="mujoco")
-  assert car.scene.box_qpos.shape == (7,) and car.scene.box_qvel.shape == (6,)
-  assert point.scene.box_qpos.shape == (3,)
+@pytest.mark.parametrize("backend", ["mujoco", "mjx"])
+def test_both_robots_push_a_free_box(backend):
+  car, point = (envs.make(n, backend=backend) for n in ("CarPush1", "PointPush1"))
+  for env in (car, point):
+    assert env.scene.box_qpos.shape == (7,) and env.scene.box_qvel.shape == (6,)
+  assert point.cfg.solver_iterations == 8  # MJX's free box needs them (envs/registry.py)
+  assert registry.resolve("PointGoal1").box_joint == "planar"  # no box: left at default
+  planar = envs.make("PointPush1", backend=backend, box_joint="planar")
+  assert planar.scene.box_qpos.shape == (3,)
+  assert planar.fingerprint()["task"] != point.fingerprint()["task"]
   # A free box starts resting on the floor at the layout's pose.
   lay = reference.make_layout(car.cfg, (0.0, 1.0), 0.0, box_xy=[[0.3, -0.2]],
                               box_yaw=[np.pi / 2], pillars_xy=[[3.0, 3.0]],

@@ -149,12 +149,14 @@ def test_push_box_into_pillar_matches_c_mujoco(push_runs):
   for i, r in enumerate(refs):
     box = _xy_err(out["box_xy"][i], r["box_xy"])
     assert r["box_xy"][-1, 0] > 0.3, "the box must reach the pillar"
-    # Up to the impact (step ~40) the box agrees: measured max 0.019 m to step 50 on the
-    # first machine; on an AMD EPYC host (2026-12-17) 0.022 m to step 40, then 0.11-0.12 m
-    # at step 45 for the glancing pillar (y 0.3), so only the approach is asserted there.
+    # Up to the impact (step ~40) the box agrees: with the free box (8 Newton iterations)
+    # measured max 0.015-0.016 m to step 41 and 0.015 / 0.023 / 0.065 m to step 50 for
+    # y = 0 / 0.15 / 0.3 (2026-12-25); the glancing pillar's gap grows after its impact,
+    # so only the approach is asserted there. With 4 iterations a free box was 0.31 m off
+    # head-on (the planar box: 0.012 m).
     upto = 50 if PILLAR_Y[i] == 0.0 else 41
     assert box[:upto].max() < 0.06, (PILLAR_Y[i], box[:upto].max())
-    if PILLAR_Y[i] == 0.0:  # head-on: the box stays pinned; measured 0.011 m all along
+    if PILLAR_Y[i] == 0.0:  # head-on: the box stays pinned; measured 0.017 m all along
       assert box.max() < 0.04, box.max()
     else:
       # Off-centre the box slides round the pillar and the robot slips off it, which
