@@ -55,7 +55,8 @@ FIELDS = ["run", "env", "algo", "name", "step", "seeds", "episodes",
           "er_gap_pct", "esc_gap_pct", "esc_gap_se", "faithful", "wall_s", "code"]
 """`code` is the project's commit that measured the row: rows before 98cffab measured the
 default scene with gremlins as kinematic mocap boxes (docs/deviations.md, row 11), Car
-Goal rows before be3c0fe with planar vases (row 6)."""
+Goal rows before be3c0fe with planar vases (row 6), Point Push rows before 8b096df with a
+planar box (row 10)."""
 
 
 def _mean_se(x: np.ndarray) -> tuple[float, float]:
