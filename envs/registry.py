@@ -160,8 +160,8 @@ class TaskConfig:
 
 def _level_table(robot: str, task: str, level: int) -> TaskConfig:
   cfg = _task_table(robot, task, level)
-  overrides = dict(ROBOT_OVERRIDES.get(robot.removesuffix("Half"), {}))
-  overrides.update(TASK_OVERRIDES.get((robot, task), {}))
+  base = robot.removesuffix("Half")  # a variant takes its robot's settings
+  overrides = {**ROBOT_OVERRIDES.get(base, {}), **TASK_OVERRIDES.get((base, task), {})}
   if not cfg.vases:  # decides nothing there, so it stays out of the task's digest
     overrides.pop("vase_joint", None)
   return dataclasses.replace(cfg, **overrides)
