@@ -201,3 +201,6 @@ def test_estimates_slow_the_env_bound_families_by_robot_not_the_learner_bound_on
   assert est[("CarGoal2", "sac")] == pytest.approx(est[("PointGoal2", "sac")] + steps * 3.3e-4)
   assert est[("DoggoGoal2", "sac")] == pytest.approx(est[("PointGoal2", "sac")] + steps * 3.2e-4)
   assert est[("PointGoal2", "sac")] == pytest.approx(steps / estimate.RATES["sac"])
+  # One update per env step (SAC-Lag's recipe) is the line's second point: main's
+  # PointGoal2 SAC-Lag cell, whose chunks took 4,553 s.
+  assert est[("PointGoal2", "sac-lag")] == pytest.approx(4553.0)

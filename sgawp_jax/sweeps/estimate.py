@@ -10,9 +10,8 @@ from sgawp_jax.sweeps.spec import Cell
 
 RATES = {"sgawp": 1500.0, "sac": 2500.0, "ddpg": 2200.0, "ppo": 6000.0, "trpo": 6200.0}
 """Env-steps/s of 3 seeds on the 2-core CPU per family; the off-policy ones at 2 updates
-per 32 env steps (SAC: the `main` Point cells, 3 seeds x 3e5 in 369-417 s), scaled
-linearly by a config's own updates per env step (an extrapolation: at one update per env
-step SAC-Lag measured ~120 env-steps/s for one seed, the scaling gives 156 for three).
+per 32 env steps (SAC: the `main` Point cells, 3 seeds x 3e5 in 369-417 s); a config with
+more updates per env step pays `UPDATE_S` per extra update.
 The on-policy ones are whole runs' chunk rates, not a short benchmark's (the updates take
 about half of a 16,000-step iteration): PPO-Lag 5,500 on PointGoal1 at 1e7 and
 5,600-8,200 on the held-out Point cells; TRPO-Lag, CPO and TRPO-PID 5,600-6,400 on
@@ -31,6 +30,11 @@ OFF_POLICY_ENV_S = {"Point": 0.0, "Car": 3.3e-4, "Doggo": 3.2e-4}
 and DDPG, whatever their update count: the `main` SAC cells (3 seeds x 3e5, 2 updates per
 32 env steps) took 369-417 s on the Point level-2 envs, 622-753 s on the Car ones and
 688 s on DoggoGoal2. DDPG is not timed on Car or Doggo; it is taken to add the same."""
+UPDATE_S = (4553.0 / 900_000 - 1 / 2500.0) / (1 - 2 / 32)
+"""Seconds (3 seeds summed) that each further update per env step adds to an off-policy
+baseline: a line through SAC's rate at 2 updates per 32 env steps and `main`'s PointGoal2
+SAC-Lag cell at one per env step (OmniSafe's recipe, 3 seeds x 3e5, chunks 4,553 s,
+~5.0e-3 s per env step)."""
 FAMILY = {"td3": "ddpg", "cpo": "trpo", "pcpo": "trpo", "focops": "ppo", "cup": "ppo"}
 """Algorithms timed like another family's (same rollout and update shapes)."""
 COMPILE_S = {"sgawp": 60.0, "sac": 40.0, "ddpg": 40.0, "ppo": 30.0, "trpo": 40.0}
@@ -45,9 +49,11 @@ def estimate_s(cell: Cell) -> float:
   baseline_off_policy = fam in ("sac", "ddpg")
   factor = 1.0 if baseline_off_policy else (
       SGAWP_ROBOT_FACTOR if fam == "sgawp" else ROBOT_FACTOR)[robot]
-  rate = RATES.get(fam, 1500.0) * factor * min(1.0, cell.run.seeds / 3) ** 0.3
+  seeds_factor = min(1.0, cell.run.seeds / 3) ** 0.3  # fewer vmapped seeds, lower rate
+  per_step_s = 1.0 / (RATES.get(fam, 1500.0) * factor * seeds_factor)
   cfg = cell.config
-  if baseline_off_policy and hasattr(cfg, "updates_per_iter"):
-    rate *= (2 / 32) / (cfg.updates_per_iter / cfg.num_envs)
-  per_step_s = 1.0 / rate + (OFF_POLICY_ENV_S[robot] if baseline_off_policy else 0.0)
+  if baseline_off_policy:
+    per_step_s += OFF_POLICY_ENV_S[robot]
+    if hasattr(cfg, "updates_per_iter"):
+      per_step_s += (cfg.updates_per_iter / cfg.num_envs - 2 / 32) * UPDATE_S / seeds_factor
   return COMPILE_S.get(fam, 60.0) + cell.run.total_steps * cell.run.seeds * per_step_s
