@@ -30,7 +30,9 @@ OFF_POLICY_ENV_S = {"Point": 0.0, "Car": 3.3e-4, "Doggo": 3.2e-4}
 and DDPG, whatever their update count: the `main` SAC cells (3 seeds x 3e5, 2 updates per
 32 env steps) took 369-417 s on the Point level-2 envs, 622-753 s on the Car ones and
 688 s on DoggoGoal2. DDPG is not timed on Car or Doggo; it is taken to add the same."""
-UPDATE_S = (4553.0 / 900_000 - 1 / 2500.0) / (1 - 2 / 32)
+RATED_UPDATES_PER_STEP = 2 / 32
+"""Updates per env step at which `RATES` were measured for the off-policy baselines."""
+UPDATE_S = (4553.0 / 900_000 - 1 / RATES["sac"]) / (1 - RATED_UPDATES_PER_STEP)
 """Seconds (3 seeds summed) that each further update per env step adds to an off-policy
 baseline: a line through SAC's rate at 2 updates per 32 env steps and `main`'s PointGoal2
 SAC-Lag cell at one per env step (OmniSafe's recipe, 3 seeds x 3e5, chunks 4,553 s,
@@ -55,5 +57,6 @@ def estimate_s(cell: Cell) -> float:
   if baseline_off_policy:
     per_step_s += OFF_POLICY_ENV_S[robot]
     if hasattr(cfg, "updates_per_iter"):
-      per_step_s += (cfg.updates_per_iter / cfg.num_envs - 2 / 32) * UPDATE_S / seeds_factor
+      extra = cfg.updates_per_iter / cfg.num_envs - RATED_UPDATES_PER_STEP
+      per_step_s += extra * UPDATE_S / seeds_factor
   return COMPILE_S.get(fam, 60.0) + cell.run.total_steps * cell.run.seeds * per_step_s
