@@ -73,7 +73,9 @@ def test_both_robots_push_a_free_box(backend):
   lay = reference.make_layout(car.cfg, (0.0, 1.0), 0.0, box_xy=[[0.3, -0.2]],
                               box_yaw=[np.pi / 2], pillars_xy=[[3.0, 3.0]],
                               goal_xy=[[-1.5, 1.5]])
-  q = np.asarray(car.reset_to(jax.random.PRNGKey(0), lay).data.qpos[car.scene.box_qpos])
+  # Jitted: MJX's reset run op by op takes ~80 s on a 2-core CPU, compiled ~10 s.
+  reset_to = jax.jit(car.reset_to)
+  q = np.asarray(reset_to(jax.random.PRNGKey(0), lay).data.qpos[car.scene.box_qpos])
   np.testing.assert_allclose(q, [0.3, -0.2, car.cfg.box_size, np.cos(np.pi / 4), 0, 0,
                                  np.sin(np.pi / 4)], atol=1e-6)
 
