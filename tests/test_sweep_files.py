@@ -5,6 +5,7 @@ published figures, shards, --dry-run and its time estimates (no training).
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
 
 import pytest
@@ -12,6 +13,7 @@ import pytest
 from sgawp_jax.sweeps import estimate
 from sgawp_jax.sweeps import spec as sw
 from sgawp_jax.sweeps import runner as sweep_run
+from sgawp_jax.sweeps import stored
 from sgawp_jax.sgawp.config import SGAWPConfig
 import sweep_helpers
 
@@ -116,6 +118,28 @@ def test_dry_run_lists_cells_and_estimate(capsys, tmp_path):
   assert "CarGoal2/ppo" in out and "PointGoal2/sgawp-DDPG-SPDDPG" in out
   assert "304,000" in out and "estimated wall time" in out
   assert not os.listdir(tmp_path)  # a dry run writes nothing
+
+
+def test_dry_run_names_done_cells_whose_env_was_not_recorded(capsys, tmp_path):
+  """A finished run written before config.json recorded the env's fingerprint cannot be
+  compared with today's env: the dry run says so instead of a plain `done`."""
+  s = sw.load(os.path.join(REPO, "experiments", "main.toml"))
+  cells = sw.cells(s, envs=["PointGoal2"], algos=["ppo", "trpo"])
+  now = stored.env_fingerprint(cells[0].run.env, cells[0].run.scene)
+  for c, env in zip(cells, (None, now)):
+    d = stored.cell_dir(str(tmp_path), c)
+    os.makedirs(d)
+    with open(os.path.join(d, "config.json"), "w") as f:
+      json.dump(dict(stored.cell_meta(c), **({"env": env} if env else {})), f)
+    stored.write_status(d, status="done")
+  assert [stored.env_unrecorded(c, stored.cell_dir(str(tmp_path), c)) for c in cells] == [
+      True, False]
+  sweep_run.main([os.path.join(REPO, "experiments", "main.toml"), "--dry-run", "--envs",
+                  "PointGoal2", "--algos", "ppo,trpo", "--out", str(tmp_path)])
+  lines = capsys.readouterr().out.splitlines()
+  assert lines[2].endswith("done, env unrecorded") and lines[3].endswith(" done")
+  assert "0.0 min" in lines[4]  # both count as finished
+  assert lines[5].startswith("1 done cell(s) record no env fingerprint")
 
 
 def test_sgawp_unread_fields_follow_its_switches():

@@ -41,8 +41,8 @@ from sgawp_jax.sweeps import spec as sw
 from sgawp_jax.sweeps.estimate import estimate_s
 from sgawp_jax.sweeps.lock import LOCK_STALE_S, Watchdog, _side, acquire, release  # noqa: F401
 from sgawp_jax.sweeps.stored import (TIME_FORMAT, attempt_wall_s, cell_dir, changed_keys,
-                                     find_reusable, last_checkpoint, read_status,
-                                     skip_reason, write_status)
+                                     env_unrecorded, find_reusable, last_checkpoint,
+                                     read_status, skip_reason, write_status)
 
 
 def run_cell(cell: sw.Cell, d: str, final_episodes: int, *, progress: bool = False,
@@ -162,18 +162,25 @@ def _fmt_s(s: float) -> str:
 
 
 def dry_run(sweep: sw.Sweep, todo: list[sw.Cell], out: str) -> None:
-  total = 0.0
+  total, unrecorded = 0.0, 0
   print(f"sweep {sweep.name} ({sweep.path}) -> {out}: {len(todo)} cell(s)")
   print(f"{'#':>3s}  {'cell':42s} {'seeds':>5s} {'steps/seed':>11s} {'estimate':>9s}  status")
   for c in todo:
     st = read_status(cell_dir(out, c)) or {}
     status = "changed" if changed_keys(c, cell_dir(out, c)) else st.get("status", "pending")
+    if status == "done" and env_unrecorded(c, cell_dir(out, c)):
+      unrecorded += 1
+      status = "done, env unrecorded"
     est = estimate_s(c)
-    total += 0.0 if status == "done" else est
+    total += 0.0 if status.startswith("done") else est
     print(f"{c.index:3d}  {c.key:42s} {c.run.seeds:5d} {c.run.total_steps:11,d} "
           f"{_fmt_s(est):>9s}  {status}")
   print(f"estimated wall time of what is left, one job: {_fmt_s(total)} (2-core CPU rates, "
         "sgawp_jax.sweeps.estimate.RATES)")
+  if unrecorded:
+    print(f"{unrecorded} done cell(s) record no env fingerprint (written before runs recorded "
+          "one): their scene and task are not compared with today's env; the status file's "
+          "`code` names the commit that ran each")
 
 
 def parse(argv: Sequence[str]) -> argparse.Namespace:

@@ -98,6 +98,19 @@ def env_changes(cell: sw.Cell, stored: dict[str, Any]) -> list[str]:
   return [f"env.{k}" for k in rundir.env_changes(stored["env"], now)]
 
 
+def env_unrecorded(c: sw.Cell, d: str) -> bool:
+  """Whether the run stored in `d` records no env fingerprint although its env has one
+  (runs written before config.json recorded it): its env cannot be compared with
+  today's, so a scene change since it ran goes unseen (its status file's `code` names
+  the commit that ran it)."""
+  try:
+    with open(os.path.join(d, "config.json")) as f:
+      stored = json.load(f)
+  except (FileNotFoundError, json.JSONDecodeError):
+    return False
+  return not stored.get("env") and env_fingerprint(c.run.env, c.run.scene) is not None
+
+
 def find_reusable(cell: sw.Cell, out: str) -> str | None:
   """A finished run of exactly this cell's configs in a sibling sweep (same results
   root), e.g. SGAWP DDPG-SPDDPG on PointPush2 is in `main` and in both ablations."""
