@@ -166,13 +166,14 @@ def dry_run(sweep: sw.Sweep, todo: list[sw.Cell], out: str) -> None:
   print(f"sweep {sweep.name} ({sweep.path}) -> {out}: {len(todo)} cell(s)")
   print(f"{'#':>3s}  {'cell':42s} {'seeds':>5s} {'steps/seed':>11s} {'estimate':>9s}  status")
   for c in todo:
-    st = read_status(cell_dir(out, c)) or {}
-    status = "changed" if changed_keys(c, cell_dir(out, c)) else st.get("status", "pending")
-    if status == "done" and env_unrecorded(c, cell_dir(out, c)):
+    d = cell_dir(out, c)
+    status = "changed" if changed_keys(c, d) else (read_status(d) or {}).get("status", "pending")
+    done = status == "done"
+    if done and env_unrecorded(c, d):
       unrecorded += 1
       status = "done, env unrecorded"
     est = estimate_s(c)
-    total += 0.0 if status.startswith("done") else est
+    total += 0.0 if done else est
     print(f"{c.index:3d}  {c.key:42s} {c.run.seeds:5d} {c.run.total_steps:11,d} "
           f"{_fmt_s(est):>9s}  {status}")
   print(f"estimated wall time of what is left, one job: {_fmt_s(total)} (2-core CPU rates, "
